@@ -39,6 +39,8 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--no-glass", action="store_true", help="depth-only baseline: glass handling off")
     p.add_argument("--model", help="segmentation weights, 'default' (the shipped model) or 'none' (radar prior only)")
     p.add_argument("--strict", action="store_true", help="stop at the first bad frame instead of skipping it")
+    p.add_argument("--maps", choices=("2d", "3d", "both"), help="maps to build (default: the config's, 2d)")
+    p.add_argument("--tracking", action="store_true", help="track panes over time (config.tracking)")
     p.add_argument("--rerun", action="store_true", help="open a rerun viewer and log every frame to it")
     p.add_argument("--rrd", help="save a rerun recording to this file instead (headless machines)")
     p.add_argument("--no-progress", action="store_true")
@@ -114,22 +116,31 @@ def _replay(args) -> int:
     config = _load_config(args.config)
     if args.model:
         config = dataclasses.replace(config, model=dataclasses.replace(config.model, path=args.model))
+    if args.maps:
+        config = dataclasses.replace(config, maps=args.maps)
+    if args.tracking:
+        config = dataclasses.replace(config, tracking=True)
     visualizer = None
     if args.rerun or args.rrd:
         from glassnav.viz import make_visualizer
 
-        # Replay is not a live loop: log every frame (no throttle) so the recording is complete.
-        visualizer = make_visualizer(rerun=args.rerun and not args.rrd, rrd=args.rrd, max_rate_hz=0)
+        # Replay is not a live loop: log every frame (no throttle) so the recording is complete; the
+        # maps, the heaviest part, every 5th frame.
+        visualizer = make_visualizer(rerun=args.rerun and not args.rrd, rrd=args.rrd, max_rate_hz=0,
+                                     maps_every_logged=5)
     try:
         summary = replay(args.session, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
                          progress=not (args.no_progress or args.quiet), visualizer=visualizer)
     finally:
         if visualizer is not None:
             visualizer.close()
+    c, v = summary.cells, summary.voxels
+    maps = [f"{c['occupied']} occupied cells ({c['glass']} glass), {c['free']} free"] if c else []
+    maps += [f"{v['occupied']} occupied voxels ({v['glass']} glass)"] if v else []
     print(f"{summary.integrated}/{summary.frames} frames integrated, {len(summary.skipped)} skipped; "
-          f"{summary.cells['occupied']} occupied cells ({summary.cells['glass']} glass), "
-          f"{summary.cells['free']} free; median update {summary.timing_ms and _total(summary.timing_ms):.1f} ms")
-    print(f"wrote {args.out}/map.yaml, glass_mask.yaml, costmap.yaml, map.npz, config.json, summary.json")
+          f"{'; '.join(maps)}; median update {summary.timing_ms and _total(summary.timing_ms):.1f} ms")
+    written = sorted(Path(p).name for p in summary.outputs.values())
+    print(f"wrote into {args.out}: {', '.join(written)}")
     return 0
 
 

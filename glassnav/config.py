@@ -172,9 +172,16 @@ class GlassPointsConfig:
     plane_inlier_m: float = 0.03
     plane_consistency_m: float = 0.15  # fitted plane must meet the boresight within this of d_r
     max_tilt_deg: float = 45.0  # fitted normal within this of the boresight
+    # A frame's mask is placed at d_r only if at least this share of its pixels with valid depth see
+    # more than see_through_margin_m past the plane (else d_r is the surface depth sees, not glass).
+    see_through_margin_m: float = 0.10
+    min_see_through_share: float = 0.5
 
     def validate(self) -> None:
-        _positive(self, "pixel_stride", "min_frame_points", "plane_inlier_m", "plane_consistency_m")
+        _positive(self, "pixel_stride", "min_frame_points", "plane_inlier_m", "plane_consistency_m",
+                  "see_through_margin_m")
+        if not 0.0 <= self.min_see_through_share <= 1.0:
+            raise ConfigError(f"glass_points.min_see_through_share must be in [0, 1], got {self.min_see_through_share}")
 
 
 @dataclass
@@ -249,6 +256,7 @@ class TrackerConfig:
     tentative_misses: int = 2  # a tentative track unseen this often in view is dropped
     visible_fraction: float = 0.5  # of the pane's length inside the view for a miss to count
     # radar
+    radar_update: bool = True  # range updates from the radar (off: camera planes only)
     radar_beamwidth_deg: float = 40.0
     radar_sigma_m: float = 0.005
     # A metric gate, not chi-square: the radar is the better range sensor, and a camera bias of a few
@@ -257,6 +265,44 @@ class TrackerConfig:
     radar_edge_margin_m: float = 0.05  # the foot must lie this far inside the pane's extent
     release_margin_m: float = 0.10  # a reflector within this of the pane's range counts as the pane
     release_frames: int = 3  # K frames of the radar seeing past a pane release it (door opened)
+
+
+@dataclass
+class VoxelConfig:
+    """3D voxel map. Update values: OctoMap's defaults."""
+
+    resolution_m: float = 0.10
+    block_voxels: int = 16  # voxels per side of a hashed block
+    hit: float = 0.85
+    miss: float = -0.41
+    clamp_min: float = -2.0
+    clamp_max: float = 3.5
+    occupied_thresh: float = 0.65  # probability
+    glass_hit: float = 0.85
+    glass_clamp_max: float = 3.5
+    glass_threshold: float = 0.5  # glass log-odds above which a voxel is held as glass
+    glass_release: float = 0.6  # removed per call of ``release``
+    max_range_m: float = 5.0  # rays are truncated here; points past it mark nothing
+    max_rays: int = 50_000  # rays cast per frame after endpoint-voxel deduplication
+    pixel_stride: int = 4  # GlassCostmap inserts every Nth depth pixel in rows and columns
+
+    @property
+    def occupied_logodds(self) -> float:
+        p = self.occupied_thresh
+        return math.log(p / (1.0 - p))
+
+    def validate(self) -> None:
+        for name in ("resolution_m", "block_voxels", "hit", "clamp_max", "glass_hit", "glass_clamp_max",
+                     "glass_release", "max_range_m", "max_rays", "pixel_stride"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"voxel.{name} must be positive, got {getattr(self, name)!r}")
+        if not (self.miss < 0 and self.clamp_min < 0):
+            raise ConfigError("voxel.miss and voxel.clamp_min must be negative")
+        if not 0.5 < self.occupied_thresh < 1.0:
+            raise ConfigError(f"voxel.occupied_thresh must be in (0.5, 1), got {self.occupied_thresh}")
+        side = 2 * math.ceil(self.max_range_m / self.resolution_m) + 2 + 2 * self.block_voxels
+        if side ** 3 > 2 ** 27:  # the per-frame scratch window would pass ~128 M voxels
+            raise ConfigError(f"voxel.max_range_m / resolution_m too large: {side}^3 voxel window per frame")
 
 
 @dataclass
@@ -274,6 +320,9 @@ class CostmapConfig:
         _positive(self, "cost_scaling_factor")
 
 
+MAPS = ("2d", "3d", "both")
+
+
 @dataclass
 class GlassnavConfig:
     """Everything :class:`glassnav.GlassCostmap` needs. ``glass=False`` gives the depth-only baseline."""
@@ -289,12 +338,17 @@ class GlassnavConfig:
     # the demo scene it adds false glass (4.6 % vs 3.9 %) without holding more (docs/pipeline.md).
     tracking: bool = False
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    # Which maps to keep: "2d" the occupancy grid (costmap, nav2 exports), "3d" the voxel map, "both".
+    maps: str = "2d"
+    voxel: VoxelConfig = field(default_factory=VoxelConfig)
     costmap: CostmapConfig = field(default_factory=CostmapConfig)
     base_from_camera: list = field(default_factory=_default_base_from_camera)
     camera_from_radar: list = field(default_factory=_identity)
     glass: bool = True
 
     def validate(self) -> "GlassnavConfig":
+        if self.maps not in MAPS:
+            raise ConfigError(f"maps must be one of {', '.join(MAPS)}, got {self.maps!r}")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if hasattr(value, "validate"):

@@ -18,7 +18,7 @@ import numpy as np
 from glassnav import radar as radar_stage
 from glassnav.config import GlassnavConfig
 from glassnav.costmap import costmap_from_grid
-from glassnav.errors import ModelError
+from glassnav.errors import ConfigError, ModelError
 from glassnav.geometry import as_world_from_base, segment_points, transform_points
 from glassnav.glass_points import Plane, glass_points
 from glassnav.grid import OccupancyGrid, RadarBeam
@@ -26,6 +26,8 @@ from glassnav.gridmap import GridMap
 from glassnav.inputs import check_rgb, depth_to_metres
 from glassnav.prior import prior_range, radar_prior
 from glassnav.scan import ScanExtractor
+from glassnav.viz import NullVisualizer
+from glassnav.voxel_map import VoxelMap
 
 log = logging.getLogger("glassnav")
 
@@ -50,6 +52,7 @@ class FrameResult:
     depth_nonfinite: int  # NaN/inf depth pixels read as no depth
     timings_ms: dict[str, float]
     tracks: tuple = ()  # confirmed glassnav.tracker.Track after this frame
+    depth_m: np.ndarray | None = None  # (H, W) float32 metres as integrated, 0 = no depth
 
     @property
     def status(self) -> str:
@@ -61,11 +64,19 @@ class GlassCostmap:
     """Glass-aware costmap for a nav loop: call :meth:`update` once per synchronised frame."""
 
     def __init__(self, config: GlassnavConfig | None = None, segmenter: Segmenter | Callable | None = None,
-                 radar_background: np.ndarray | None = None):
+                 radar_background: np.ndarray | None = None, visualizer=None):
+        """visualizer: None, or a glassnav.viz visualizer that gets every frame (it throttles itself);
+        with one attached, a depth-only grid of the same frames is kept beside the map to show."""
         self.config = (config or GlassnavConfig()).validate()
         self.segmenter_source = "given" if segmenter is not None else "radar prior"
         self.segmenter = segmenter if segmenter is not None else self._default_segmenter()
-        self.grid = OccupancyGrid(self.config.grid, glass=self.config.glass)
+        maps = self.config.maps
+        self.grid = OccupancyGrid(self.config.grid, glass=self.config.glass) if maps in ("2d", "both") else None
+        self.voxels = VoxelMap(self.config.voxel) if maps in ("3d", "both") else None
+        self.visualizer = visualizer if visualizer is not None else NullVisualizer()
+        self.depth_only = None
+        if self.visualizer.enabled and self.grid is not None and self.config.glass:
+            self.depth_only = OccupancyGrid(self.config.grid, glass=False)
         self._base_from_camera = np.asarray(self.config.base_from_camera, dtype=np.float64)
         self._camera_from_radar = np.asarray(self.config.camera_from_radar, dtype=np.float64)
         self._scan = ScanExtractor(self.config.camera, self.config.grid)
@@ -92,13 +103,15 @@ class GlassCostmap:
         return cls(session.apply_to(config or GlassnavConfig()), **kwargs)
 
     # ---- the one verb ----------------------------------------------------------------------------
-    def update(self, rgb: np.ndarray, depth: np.ndarray, radar: object, pose: object = None) -> FrameResult:
+    def update(self, rgb: np.ndarray, depth: np.ndarray, radar: object, pose: object = None,
+               stamp_ns: int | None = None) -> FrameResult:
         """Integrate one frame.
 
         rgb: uint8 (H, W, 3). depth: uint16 in ``camera.depth_scale_m`` units or float metres, aligned
         to rgb, along camera z. radar: amplitude (num_points,), complex IQ (sweeps, num_points) or a
         RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose.
-        Raises InputError (the grid unchanged) when an argument is malformed.
+        stamp_ns: the frame's time, only for the visualizer's time line.
+        Raises InputError (the maps unchanged) when an argument is malformed.
         """
         cfg = self.config
         clock = _Clock()
@@ -129,23 +142,39 @@ class GlassCostmap:
         if glass.plane is not None:
             normal_xy = (world_from_camera[:3, :3] @ glass.plane.normal)[:2]
             normal_xy = normal_xy if np.hypot(*normal_xy) > 0.5 else None  # a pane far from vertical
-        tracks, forget, grid_points = (), None, points_world
+        tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
         if self.tracker is not None:
             tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
             if len(track_points):
                 own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
                 grid_points = np.concatenate([points_world, track_points])
                 normal_xy = _fill_normals(np.concatenate([own, track_normals]), grid_points, world_from_camera)
+            if self.voxels is not None:
+                step = self.config.voxel.resolution_m / 2
+                voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
+                voxel_forget = [_quad_points(t, step) for t in self.tracker.removed if t.status == "released"]
         clock.lap("tracking")
 
         scan = self._scan.extract(depth_m, world_from_camera)
         clock.lap("scan")
-        self.grid.integrate(scan, grid_points, beam, normal_xy, forget)
+        if self.grid is not None:
+            self.grid.integrate(scan, grid_points, beam, normal_xy, forget)
+        clock.lap("grid")
+        if self.voxels is not None:
+            for released in voxel_forget or ():
+                self.voxels.release(released, self.config.voxel.glass_clamp_max)
+            self.voxels.integrate(self._depth_points(depth_m, world_from_camera), world_from_camera[:3, 3],
+                                  voxel_glass)
+            clock.lap("voxels")
+        if self.depth_only is not None:
+            self.depth_only.integrate(scan, np.zeros((0, 3)), None)
         self._world_from_base = world_from_base
         self.frames += 1
-        clock.lap("grid")
-        return FrameResult(mask, prior, detection, range_m, points_world.astype(np.float32), glass.plane,
-                           world_from_base, scan.valid_fraction, nonfinite, clock.laps, tuple(tracks))
+        result = FrameResult(mask, prior, detection, range_m, points_world.astype(np.float32), glass.plane,
+                             world_from_base, scan.valid_fraction, nonfinite, clock.laps, tuple(tracks), depth_m)
+        if self.visualizer.enabled:
+            self._visualize(rgb, depth_m, result, stamp_ns)
+        return result
 
     # ---- stages that need the object's state -----------------------------------------------------
     def _default_segmenter(self):
@@ -191,10 +220,33 @@ class GlassCostmap:
             xy = segment_points(*track.segment_xy(), cfg.grid.resolution_m / 2)
             points.append(np.column_stack([xy, np.full(len(xy), height)]))
             normals.append(np.broadcast_to([np.cos(track.theta_rad), np.sin(track.theta_rad)], (len(xy), 2)))
-        forget = [segment_points(*t.segment_xy(), cfg.grid.resolution_m / 2)
-                  for t in self.tracker.removed if t.status == "released"]
+        # A released pane forgets a band one cell either side of its line: its glass points fell on
+        # both sides of a cell boundary.
+        res = cfg.grid.resolution_m
+        forget = [segment_points(*t.segment_xy(), res / 2) + shift * res * np.array([np.cos(t.theta_rad), np.sin(t.theta_rad)])
+                  for t in self.tracker.removed if t.status == "released" for shift in (-1.0, 0.0, 1.0)]
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
+
+    def _depth_points(self, depth_m: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
+        """Every ``voxel.pixel_stride``-th valid depth pixel as a world point (N, 3), metres."""
+        cam, s = self.config.camera, self.config.voxel.pixel_stride
+        z = depth_m[::s, ::s]
+        v, u = np.nonzero((z >= cam.min_depth_m) & (z <= cam.max_depth_m))
+        zz = z[v, u].astype(np.float64)
+        camera_points = np.column_stack([(u * s - cam.cx) / cam.fx * zz, (v * s - cam.cy) / cam.fy * zz, zz])
+        return transform_points(world_from_camera, camera_points)
+
+    def _visualize(self, rgb: np.ndarray, depth_m: np.ndarray, result: FrameResult, stamp_ns: int | None) -> None:
+        """Hand the frame to the visualizer; map snapshots are made only if it logs them."""
+        maps = {}
+        if self.grid is not None:
+            maps["glass_map"] = self.grid.to_map
+        if self.depth_only is not None:
+            maps["depth_only_map"] = self.depth_only.to_map
+        self.visualizer.log_frame(self.frames - 1, rgb, depth_m, result, self.config, stamp_ns=stamp_ns,
+                                  tracks=result.tracks if self.tracker is not None else None,
+                                  voxels=self.voxels, **maps)
 
     def _beam(self, world_from_camera: np.ndarray, detection) -> RadarBeam:
         world_from_radar = world_from_camera @ self._camera_from_radar
@@ -211,6 +263,8 @@ class GlassCostmap:
 
     def grid_map(self) -> GridMap:
         """Dense snapshot of the grid (a copy: later updates do not change it)."""
+        if self.grid is None:
+            raise ConfigError(f"this costmap keeps no 2D grid (config.maps = {self.config.maps!r})")
         return self.grid.to_map()
 
     def occupancy(self) -> np.ndarray:
@@ -222,13 +276,34 @@ class GlassCostmap:
         return costmap_from_grid(self.grid_map(), self.config.costmap)
 
     def export(self, out_dir) -> dict:
-        """Write the nav2 map, glass keepout mask, costmap and .npz into ``out_dir``; returns the paths."""
+        """Write the maps kept into ``out_dir``; returns the paths. 2D: the nav2 map, glass keepout
+        mask, costmap and .npz. 3D: ``voxels.ply`` (occupied voxel centres, glass in blue) and, with
+        the pyoctomap extra, ``voxels.bt``."""
+        from pathlib import Path
+
         from glassnav.exports import write_all
 
-        return write_all(self.grid_map(), self.config.costmap, out_dir, config_dict=self.config_dict())
+        paths = {}
+        if self.grid is not None:
+            paths.update(write_all(self.grid_map(), self.config.costmap, out_dir, config_dict=self.config_dict()))
+        if self.voxels is not None:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            paths["voxels_ply"] = self.voxels.export_ply(Path(out_dir) / "voxels.ply")
+            bt = self.voxels.export_octomap(Path(out_dir) / "voxels.bt")
+            if bt is not None:
+                paths["voxels_bt"] = bt
+        return paths
 
     def config_dict(self) -> dict:
         return dataclasses.asdict(self.config)
+
+
+def _quad_points(track, step_m: float) -> np.ndarray:
+    """Points covering a tracked pane's quad every ``step_m``, world frame, (N, 3)."""
+    xy = segment_points(*track.segment_xy(), step_m)
+    z0, z1 = float(track.extent[2]), float(track.extent[3])
+    z = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / step_m)) + 1))
+    return np.column_stack([np.repeat(xy, len(z), axis=0), np.tile(z, len(xy))])
 
 
 def _fill_normals(normals: np.ndarray, points_world: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:

@@ -125,4 +125,20 @@ def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, c
     scale = plane.offset_m / denom[ok]
     keep = scale > 0
     points = rays[ok][keep] * scale[keep, None]
+    if not _sees_through(depth_m[::step, ::step][v, u][ok][keep], points[:, 2], config):
+        return EMPTY
     return GlassPoints(points.astype(np.float32), plane)
+
+
+def _sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPointsConfig) -> bool:
+    """Does depth look past the plane at d_r over the mask? Glass is where it does (or reads nothing).
+
+    When most glass pixels with valid depth end at or before the plane, the radar's echo comes from
+    the surface depth sees (a wall behind a pane whose specular point is out of the beam): d_r is not
+    the pane's range, and placing the mask there would put glass on that surface.
+    """
+    valid = depth_m > 0
+    if valid.sum() < config.min_frame_points:
+        return True
+    past = depth_m[valid] > plane_z_m[valid] + config.see_through_margin_m
+    return float(past.mean()) >= config.min_see_through_share

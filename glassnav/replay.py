@@ -20,7 +20,6 @@ import numpy as np
 
 from glassnav.config import GlassnavConfig
 from glassnav.errors import GlassnavError
-from glassnav.exports import write_all
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.session import Session
 
@@ -37,6 +36,7 @@ class ReplaySummary:
     statuses: dict[str, int] = field(default_factory=dict)  # integrated frames by FrameResult.status
     timing_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # stage -> median/p95/mean
     cells: dict[str, int] = field(default_factory=dict)  # occupied/free/unknown/glass in the final map
+    voxels: dict[str, int] = field(default_factory=dict)  # occupied/glass voxels, memory (3D map kept)
     wall_time_s: float = 0.0
     interrupted: bool = False
     outputs: dict[str, str] = field(default_factory=dict)
@@ -46,23 +46,19 @@ class ReplaySummary:
 
 
 def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: GlassnavConfig | None = None,
-           no_glass: bool = False, strict: bool = False, progress: bool = True, visualizer=None,
-           map_every: int = 5) -> ReplaySummary:
+           no_glass: bool = False, strict: bool = False, progress: bool = True, visualizer=None) -> ReplaySummary:
     """Replay every frame of a session through :class:`GlassCostmap` and write the results.
 
     A frame that cannot be read or is rejected by ``update`` is skipped and counted (``strict``
     re-raises instead). Ctrl-C stops early and still writes the map of the frames done so far.
-    ``visualizer`` (glassnav.viz) gets every frame; beside the glass-aware map it is shown the
-    depth-only map of the same frames, built alongside, every ``map_every`` frames.
+    ``visualizer`` (glassnav.viz) is handed to the costmap, which logs every frame to it with the
+    depth-only map of the same frames beside the glass-aware one.
     """
     session = Session.open(session_path)
     config = session.apply_to(config or GlassnavConfig())
     if no_glass:
         config = dataclasses.replace(config, glass=False)
-    costmap = GlassCostmap(config)
-    baseline = None
-    if visualizer is not None and config.glass:
-        baseline = GlassCostmap(dataclasses.replace(config, glass=False), segmenter=None)
+    costmap = GlassCostmap(config, visualizer=visualizer)
     summary = ReplaySummary(session=str(session.root), segmenter=costmap.segmenter_source, frames=len(session))
     timings: dict[str, list[float]] = {}
     statuses: Counter = Counter()
@@ -73,7 +69,7 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
             record = session.records[i]
             try:
                 frame = session[i]
-                result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base)
+                result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns)
             except GlassnavError as exc:
                 if strict:
                     raise
@@ -84,8 +80,6 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
                 statuses[result.status] += 1
                 for stage, ms in result.timings_ms.items():
                     timings.setdefault(stage, []).append(ms)
-                if visualizer is not None:
-                    _visualize(visualizer, costmap, baseline, frame, result, summary.integrated, map_every)
             bar.update(1)
     except KeyboardInterrupt:
         summary.interrupted = True
@@ -99,26 +93,19 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     return summary
 
 
-def _visualize(visualizer, costmap: GlassCostmap, baseline, frame, result, count: int, map_every: int) -> None:
-    if baseline is not None:
-        baseline.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base)
-    maps = {}
-    if count % map_every == 1 or map_every <= 1:
-        maps["glass_map"] = costmap.grid_map()
-        if baseline is not None:
-            maps["depth_only_map"] = baseline.grid_map()
-    depth_m = frame.depth.astype(np.float32) * np.float32(costmap.config.camera.depth_scale_m)
-    visualizer.log_frame(frame.index, frame.rgb, depth_m, result, costmap.config, stamp_ns=frame.stamp_ns, **maps)
-
-
 def write_outputs(costmap: GlassCostmap, out_dir: Path, summary: ReplaySummary) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
-    grid = costmap.grid_map()
     config_dict = costmap.config_dict()
-    paths = write_all(grid, costmap.config.costmap, out_dir, config_dict=config_dict)  # = costmap.export
-    occupancy = grid.occupancy()
-    summary.cells = {"occupied": int((occupancy == 100).sum()), "free": int((occupancy == 0).sum()),
-                     "unknown": int((occupancy == -1).sum()), "glass": int(grid.glass_mask().sum())}
+    paths = costmap.export(out_dir)
+    if costmap.grid is not None:
+        grid = costmap.grid_map()
+        occupancy = grid.occupancy()
+        summary.cells = {"occupied": int((occupancy == 100).sum()), "free": int((occupancy == 0).sum()),
+                         "unknown": int((occupancy == -1).sum()), "glass": int(grid.glass_mask().sum())}
+    if costmap.voxels is not None:
+        occupied, is_glass = costmap.voxels.occupied()
+        summary.voxels = {"occupied": int(len(occupied)), "glass": int(is_glass.sum()),
+                          "memory_bytes": int(costmap.voxels.memory_bytes())}
     _write_json(out_dir / "config.json", config_dict)
     summary.outputs = {k: str(v) for k, v in paths.items()}
     summary.outputs.update(config=str(out_dir / "config.json"), summary=str(out_dir / "summary.json"))

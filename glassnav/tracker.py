@@ -250,7 +250,7 @@ class GlassPlaneTracker:
                 tr.misses += 1
         new = [self._new_track(measurements[mi]) for mi in sorted(set(range(len(measurements)))
                                                                    - {mi for _, mi in pairs})]
-        if radar is not None:
+        if radar is not None and cfg.radar_update:
             for tr in self.confirmed():
                 self._radar_update(tr, radar)
         self.removed = []

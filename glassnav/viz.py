@@ -78,14 +78,16 @@ class RerunVisualizer:
 
     Frames arriving faster than ``max_rate_hz`` (by ``clock``, seconds) are skipped; the maps are still
     logged on every ``map_every_n``-th skipped frame so they never go stale, and the trajectory keeps
-    every pose. Logging only queues data for rerun's background sender: it never waits on the viewer.
+    every pose. ``maps_every_logged``: the maps (the costliest entities) go with every Nth logged frame
+    only, for recordings of long replays. Logging only queues data for rerun's background sender: it never waits on the viewer.
     Call :meth:`close` (or use ``with``) to flush the recording before reading the ``.rrd``.
     """
 
     enabled = True
 
     def __init__(self, recording_name: str = "glassnav", spawn: bool = False, rrd_path=None,
-                 max_rate_hz: float = 10.0, map_every_n: int = 5, voxel_size_m: float = 0.10,
+                 max_rate_hz: float = 10.0, map_every_n: int = 5, maps_every_logged: int = 1,
+                 voxel_size_m: float = 0.10,
                  clock: Callable[[], float] = time.monotonic):
         try:
             import rerun as rr
@@ -100,6 +102,7 @@ class RerunVisualizer:
             self.rec.spawn(default_blueprint=blueprint(self._has_gridmap))
         self.min_period_s = 0.0 if not max_rate_hz or max_rate_hz <= 0 else 1.0 / max_rate_hz
         self.map_every_n = max(1, int(map_every_n))
+        self.maps_every_logged = max(1, int(maps_every_logged))
         self.voxel_size_m = float(voxel_size_m)
         self._clock = clock
         self._last_logged_s: float | None = None
@@ -117,7 +120,8 @@ class RerunVisualizer:
         """Log one frame; True when it was logged in full, False when throttled.
 
         rgb uint8 (H, W, 3); depth_m float metres (H, W); result a FrameResult; config the
-        GlassnavConfig used. glass_map / depth_only_map: GridMap snapshots. tracks: objects with
+        GlassnavConfig used. glass_map / depth_only_map: GridMap snapshots, or callables that make one
+        (called only when the maps are logged). tracks: objects with
         ``quad_world()`` -> (4, 3) corners in order (e.g. GlassPlaneTracker.confirmed()). voxels: a
         VoxelMap, or (centres (M, 3), is_glass (M,)[, size_m]). What is left out (None) keeps its
         last logged state in the viewer; an empty ``tracks`` clears the planes.
@@ -148,7 +152,8 @@ class RerunVisualizer:
         self._log_camera(world_from_camera, rgb, depth_m, result.glass_mask, result.radar_prior)
         self._log_radar(world_from_radar, result, config.radar.beamwidth_deg)
         self._log_world(result.glass_points_world, tracks, voxels)
-        self._log_maps(glass_map, depth_only_map)
+        if self.frames_logged % self.maps_every_logged == 0:
+            self._log_maps(glass_map, depth_only_map)
         self.frames_logged += 1
         return True
 
@@ -201,6 +206,8 @@ class RerunVisualizer:
     def _log_maps(self, glass_map, depth_only_map) -> None:
         for path_3d, path_2d, grid in ((MAP_GLASS_AWARE, IMAGE_MAP_GLASS_AWARE, glass_map),
                                        (MAP_DEPTH_ONLY, IMAGE_MAP_DEPTH_ONLY, depth_only_map)):
+            if callable(grid):  # a snapshot made only now that it is logged
+                grid = grid()
             if grid is not None:
                 log_grid_map(self.rec, path_3d if self._has_gridmap else path_2d, grid, self._has_gridmap)
 

@@ -27,49 +27,12 @@ from __future__ import annotations
 import math
 import os
 import secrets
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from glassnav.errors import ConfigError, GlassnavError, InputError
-
-
-@dataclass
-class VoxelConfig:
-    """3D voxel map. Update values: OctoMap's defaults."""
-
-    resolution_m: float = 0.10
-    block_voxels: int = 16  # voxels per side of a hashed block
-    hit: float = 0.85
-    miss: float = -0.41
-    clamp_min: float = -2.0
-    clamp_max: float = 3.5
-    occupied_thresh: float = 0.65  # probability
-    glass_hit: float = 0.85
-    glass_clamp_max: float = 3.5
-    glass_threshold: float = 0.5  # glass log-odds above which a voxel is held as glass
-    glass_release: float = 0.6  # removed per call of ``release``
-    max_range_m: float = 5.0  # rays are truncated here; points past it mark nothing
-    max_rays: int = 50_000  # rays cast per frame after endpoint-voxel deduplication
-
-    @property
-    def occupied_logodds(self) -> float:
-        p = self.occupied_thresh
-        return math.log(p / (1.0 - p))
-
-    def validate(self) -> None:
-        for name in ("resolution_m", "block_voxels", "hit", "clamp_max", "glass_hit", "glass_clamp_max",
-                     "glass_release", "max_range_m", "max_rays"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"voxel.{name} must be positive, got {getattr(self, name)!r}")
-        if not (self.miss < 0 and self.clamp_min < 0):
-            raise ConfigError("voxel.miss and voxel.clamp_min must be negative")
-        if not 0.5 < self.occupied_thresh < 1.0:
-            raise ConfigError(f"voxel.occupied_thresh must be in (0.5, 1), got {self.occupied_thresh}")
-        side = 2 * math.ceil(self.max_range_m / self.resolution_m) + 2 + 2 * self.block_voxels
-        if side ** 3 > 2 ** 27:  # the per-frame scratch window would pass ~128 M voxels
-            raise ConfigError(f"voxel.max_range_m / resolution_m too large: {side}^3 voxel window per frame")
+from glassnav.config import VoxelConfig
+from glassnav.errors import GlassnavError, InputError
 
 
 # Bytes per voxel: log-odds (float32), glass (float32), observed (bool).

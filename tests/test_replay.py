@@ -98,14 +98,15 @@ def test_replay_saves_a_rerun_recording(pane_session, tmp_path):
     from tests.test_viz import MAPS, PER_FRAME, _read_rrd
 
     rrd = tmp_path / "replay.rrd"
-    assert main(["-q", "replay", str(pane_session), "--out", str(tmp_path / "o"), "--model", "none",
-                 "--rrd", str(rrd)]) == 0
+    out = tmp_path / "o"
+    assert main(["-q", "replay", str(pane_session), "--out", str(out), "--model", "none", "--tracking",
+                 "--maps", "both", "--rrd", str(rrd)]) == 0
     frames_of, timelines = _read_rrd(rrd)
     assert {"frame", "time"} <= timelines
     indices = list(range(25))
-    for entity in PER_FRAME:
-        if entity.endswith(("glass_planes", "voxels")):
-            continue  # no tracker or voxel map in this replay
+    for entity in PER_FRAME:  # tracked planes and voxels included: --tracking --maps both
         assert frames_of[entity] == indices, entity
     for entity in MAPS:
         assert frames_of[entity] == indices[::5], entity
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["voxels"]["glass"] > 0 and (out / "voxels.ply").is_file() and (out / "map.yaml").is_file()
