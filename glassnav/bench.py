@@ -203,6 +203,86 @@ def _bench_octomap(frames: list, config: GlassnavConfig) -> dict | None:
             "version": getattr(pyoctomap, "__version__", "?")}
 
 
+def bench_tracking(frames: int = 12, repeats: int = 10, size: tuple[int, int] = (320, 240)) -> dict:
+    """The pane tracker's and the voxel map's cost per frame, and the glass recall of every built-in
+    scene replayed with and without the tracker (radar prior segmenter)."""
+    from glassnav.metrics import false_obstacle_share, glass_recall
+    from glassnav.sim.library import builtin, builtin_names
+    from glassnav.sim.simulate import poses
+
+    out: dict = {"frames": frames, "size": f"{size[0]}x{size[1]}", "scenes": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
+        data = [session[i] for i in range(len(session))]
+        config = session.apply_to(GlassnavConfig())
+        # Tracker on the 640 x 480 frames; the 3D map beside a 2D grid at the same 0.10 m.
+        laps = _stage_medians(GlassCostmap(dataclasses.replace(config, tracking=True)), data, repeats)
+        out["tracking_ms"] = laps["tracking"]
+        coarse = dataclasses.replace(config, maps="both", grid=dataclasses.replace(config.grid, resolution_m=0.10))
+        laps = _stage_medians(GlassCostmap(coarse), data, repeats)
+        out["grid_010_ms"], out["scan_ms"], out["voxels_010_ms"] = laps["grid"], laps["scan"], laps["voxels"]
+        out["voxel_stride"] = coarse.voxel.pixel_stride
+        for name in builtin_names():
+            scene = builtin(name)
+            folder = simulate_session(scene, Path(tmp) / name, size=size)
+            truth = _load_truth(folder)
+            row = {"frames": len(poses(scene))}
+            for label, tracking in (("prior", False), ("prior_tracker", True)):
+                s = Session.open(folder)
+                costmap = GlassCostmap(s.apply_to(GlassnavConfig(tracking=tracking)))
+                for i in range(len(s)):
+                    f = s[i]
+                    costmap.update(f.rgb, f.depth, f.radar, f.world_from_base)
+                grid = costmap.grid_map()
+                row[label] = {"glass_recall": glass_recall(truth, grid)[0],
+                              "false_obstacles": false_obstacle_share(truth, grid)}
+            out["scenes"][name] = row
+    return out
+
+
+def _stage_medians(costmap: GlassCostmap, data: list, repeats: int) -> dict[str, float]:
+    laps: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for f in data:
+            for stage, ms in costmap.update(f.rgb, f.depth, f.radar, f.world_from_base).timings_ms.items():
+                laps.setdefault(stage, []).append(ms)
+    return {k: float(np.median(v)) for k, v in laps.items()}
+
+
+def _load_truth(session_folder: Path):
+    from glassnav.exports import load_map
+
+    return load_map(session_folder / "gt" / "map.npz")
+
+
+def tracking_markdown(result: dict, command: str) -> str:
+    ratio = result["voxels_010_ms"] / (result["scan_ms"] + result["grid_010_ms"])
+    verdict = "met" if ratio <= 2.0 else "NOT met"
+    lines = ["## Pane tracker and 3D voxel map", "", f"Command: `{command}`  ", f"Machine: {machine()}  ",
+             f"Date: {datetime.date.today().isoformat()}", "",
+             f"Per-frame cost on the core benchmark's {result['frames']} frames (640 x 480), medians:", "",
+             "| step | ms | goal |", "| --- | --- | --- |",
+             f"| pane tracker (`tracking` stage: plane fits, association, filters, pane rasterisation) | "
+             f"{result['tracking_ms']:.2f} | 2 ms: {'met' if result['tracking_ms'] <= 2.0 else 'NOT met'} |",
+             f"| 2D grid update at 0.10 m (`grid`) | {result['grid_010_ms']:.2f} | |",
+             f"| 3D voxel map update at 0.10 m (`voxels`, every {result['voxel_stride']}th depth pixel) | "
+             f"{result['voxels_010_ms']:.2f} | comparable to the 2D grid: {verdict} |", "",
+             f"The 2D grid's depth-to-scan step (`scan`, {result['scan_ms']:.2f} ms) comes on top of its update; "
+             f"the voxel update ray-casts the depth points themselves. Voxel map against scan + grid: "
+             f"{ratio:.1f}x (counted as comparable up to 2x).", "",
+             f"Glass recall (share of ground-truth glass cells marked occupied, one-cell tolerance) and false "
+             f"obstacles (occupied cells away from every ground-truth obstacle, over observed free cells) of each "
+             f"built-in scene replayed at {result['size']} with the radar prior as the glass mask, without and "
+             f"with the tracker:", "",
+             "| scene | frames | recall, no tracker | recall, tracker | false obstacles, no tracker | "
+             "false obstacles, tracker |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, row in result["scenes"].items():
+        a, b = row["prior"], row["prior_tracker"]
+        lines.append(f"| {name} | {row['frames']} | {a['glass_recall']:.1%} | {b['glass_recall']:.1%} | "
+                     f"{a['false_obstacles']:.1%} | {b['false_obstacles']:.1%} |")
+    return "\n".join(lines + [""])
+
+
 def machine() -> str:
     cpu = platform.processor() or platform.machine()
     try:
@@ -261,6 +341,8 @@ def run(out: str | None, frames: int, repeats: int, what: str = "all") -> str:
         texts.append(markdown(bench_core(frames=frames, repeats=repeats), command))
     if what in ("all", "model"):
         texts.append(model_markdown(bench_model(frames=frames, repeats=repeats), command))
+    if what in ("all", "tracking"):
+        texts.append(tracking_markdown(bench_tracking(frames=frames, repeats=repeats), command))
     if what in ("all", "render"):
         texts.append(render_markdown(bench_render(), command))
     if out:

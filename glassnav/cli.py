@@ -78,7 +78,7 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="time the update stage by stage beside OctoMap, and the simulator")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--only", choices=("core", "model", "render"), help="run one part only")
+    p.add_argument("--only", choices=("core", "model", "tracking", "render"), help="run one part only")
     p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md)")
     p.set_defaults(func=_bench)
     return parser

@@ -212,7 +212,7 @@ class GlassCostmap:
         view = View(tuple(sensor_xy), float(np.arctan2(axis[1], axis[0])), 2 * float(np.arctan(cam.width / (2 * cam.fx))),
                     cfg.grid.obstacle_max_range_m)
         measurements = measure_planes(points_world, sensor_xy, cfg.tracker) if len(points_world) else []
-        self.tracker.update(measurements, view, beam)
+        self.tracker.update(measurements, view, beam, coarse_edges=self.segmenter is None)
         confirmed = self.tracker.confirmed()
         height = 0.5 * (cfg.grid.min_height_m + cfg.grid.max_height_m)
         points, normals = [], []

@@ -21,7 +21,7 @@ import numpy as np
 from glassnav.config import GlassnavConfig
 from glassnav.errors import GlassnavError
 from glassnav.glass_costmap import GlassCostmap
-from glassnav.session import Session
+from glassnav.readers import FrameFailure, open_recording
 
 log = logging.getLogger("glassnav")
 
@@ -29,14 +29,16 @@ log = logging.getLogger("glassnav")
 @dataclass
 class ReplaySummary:
     session: str
+    reader: str = "session"  # which reader read it (glassnav.readers)
     segmenter: str = ""  # the weights file used, or "radar prior"
     frames: int = 0
     integrated: int = 0
-    skipped: list[dict] = field(default_factory=list)  # {"index", "line", "reason"}
+    skipped: list[dict] = field(default_factory=list)  # {"index", where (e.g. "line"), "reason"}
     statuses: dict[str, int] = field(default_factory=dict)  # integrated frames by FrameResult.status
     timing_ms: dict[str, dict[str, float]] = field(default_factory=dict)  # stage -> median/p95/mean
     cells: dict[str, int] = field(default_factory=dict)  # occupied/free/unknown/glass in the final map
     voxels: dict[str, int] = field(default_factory=dict)  # occupied/glass voxels, memory (3D map kept)
+    reader_stats: dict = field(default_factory=dict)  # reader-specific counts (unmatched messages, ...)
     wall_time_s: float = 0.0
     interrupted: bool = False
     outputs: dict[str, str] = field(default_factory=dict)
@@ -54,27 +56,30 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     ``visualizer`` (glassnav.viz) is handed to the costmap, which logs every frame to it with the
     depth-only map of the same frames beside the glass-aware one.
     """
-    session = Session.open(session_path)
+    session = session_path if hasattr(session_path, "frames") else open_recording(session_path)
     config = session.apply_to(config or GlassnavConfig())
     if no_glass:
         config = dataclasses.replace(config, glass=False)
     costmap = GlassCostmap(config, visualizer=visualizer)
-    summary = ReplaySummary(session=str(session.root), segmenter=costmap.segmenter_source, frames=len(session))
+    summary = ReplaySummary(session=str(session.path), reader=session.kind, segmenter=costmap.segmenter_source,
+                            frames=len(session))
     timings: dict[str, list[float]] = {}
     statuses: Counter = Counter()
     start = time.perf_counter()
     bar = _progress(len(session), progress)
     try:
-        for i in range(len(session)):
-            record = session.records[i]
+        for frame in session.frames():
             try:
-                frame = session[i]
+                if isinstance(frame, FrameFailure):
+                    where = {"index": frame.index, **frame.where}
+                    raise frame.error
+                where = {"index": frame.index, **frame.where}
                 result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns)
             except GlassnavError as exc:
                 if strict:
                     raise
-                summary.skipped.append({"index": record.index, "line": record.line, "reason": str(exc)})
-                log.warning("skipped frame %d: %s", record.index, exc)
+                summary.skipped.append({**where, "reason": str(exc)})
+                log.warning("skipped frame %d: %s", where["index"], exc)
             else:
                 summary.integrated += 1
                 statuses[result.status] += 1
@@ -88,6 +93,7 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
         bar.close()
     summary.wall_time_s = time.perf_counter() - start
     summary.statuses = dict(statuses)
+    summary.reader_stats = session.stats()
     summary.timing_ms = {k: _stats(v) for k, v in timings.items()}
     write_outputs(costmap, Path(out_dir), summary)
     return summary

@@ -62,15 +62,36 @@ class Frame:
     radar: np.ndarray  # float (num_points,) or complex (sweeps, num_points)
     world_from_base: np.ndarray | None
     gt_glass: np.ndarray | None  # bool (H, W) when the session has ground truth
+    where: dict = dataclasses.field(default_factory=dict)  # where it came from, for reports: {"line": 7}
 
 
 class Session:
-    """A recorded session: ``len(session)`` frames, ``session[i]`` loads frame i from disk."""
+    """A recorded session: ``len(session)`` frames, ``session[i]`` loads frame i from disk. Also a
+    reader in the sense of :mod:`glassnav.readers` (``frames()``, ``stats()``)."""
+
+    kind = "session"
 
     def __init__(self, root: Path, camera: CameraConfig, radar: RadarConfig, base_from_camera: np.ndarray,
                  camera_from_radar: np.ndarray, records: list[FrameRecord]):
         self.root, self.camera, self.radar = root, camera, radar
         self.base_from_camera, self.camera_from_radar, self.records = base_from_camera, camera_from_radar, records
+
+    @property
+    def path(self) -> Path:
+        return self.root
+
+    def frames(self):
+        """Every frame in order; a frame whose files cannot be read comes as a FrameFailure."""
+        from glassnav.readers import FrameFailure
+
+        for i, rec in enumerate(self.records):
+            try:
+                yield self[i]
+            except GlassnavError as exc:
+                yield FrameFailure(rec.index, exc, {"line": rec.line})
+
+    def stats(self) -> dict:
+        return {}
 
     @classmethod
     def open(cls, path: str | os.PathLike) -> "Session":
@@ -93,7 +114,7 @@ class Session:
         gt = None
         if gt_path.exists():
             gt = _read_png(gt_path, rec, "gt", np.uint8, None) > 0
-        return Frame(rec.index, rec.stamp_ns, rgb, depth, radar, rec.world_from_base, gt)
+        return Frame(rec.index, rec.stamp_ns, rgb, depth, radar, rec.world_from_base, gt, {"line": rec.line})
 
     def apply_to(self, config: GlassnavConfig) -> GlassnavConfig:
         """``config`` with this session's camera intrinsics, radar configuration and extrinsics."""

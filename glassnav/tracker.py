@@ -228,11 +228,13 @@ class GlassPlaneTracker:
         return [t for t in self.tracks if t.status == "confirmed"]
 
     def update(self, measurements: list[PlaneMeasurement], view: View | None = None,
-               radar=None) -> list[Track]:
+               radar=None, coarse_edges: bool = False) -> list[Track]:
         """Predict, associate, update, then apply the radar; returns the live tracks.
 
         view: where the camera looked (None: unknown, no misses counted). radar: a RadarBeam-like
-        (origin_m (3,), boresight (3,), ranges_m) in the world frame, or None.
+        (origin_m (3,), boresight (3,), ranges_m) in the world frame, or None. coarse_edges: the
+        measurements come from the radar prior, whose mask spills past a pane's edges by up to the
+        beam's footprint; the radar's evidence then counts only that far inside a track's extent.
         """
         cfg = self.config
         q = np.diag([cfg.process_sigma_theta_rad ** 2, cfg.process_sigma_d_m ** 2])
@@ -252,7 +254,7 @@ class GlassPlaneTracker:
                                                                    - {mi for _, mi in pairs})]
         if radar is not None and cfg.radar_update:
             for tr in self.confirmed():
-                self._radar_update(tr, radar)
+                self._radar_update(tr, radar, coarse_edges)
         self.removed = []
         live = []
         for tr in self.tracks:
@@ -327,7 +329,7 @@ class GlassPlaneTracker:
         inside = (np.abs(bearing) <= view.hfov_rad / 2) & (np.hypot(rel[:, 0], rel[:, 1]) <= view.max_range_m)
         return float(inside.mean())
 
-    def _radar_update(self, tr: Track, radar) -> None:
+    def _radar_update(self, tr: Track, radar, coarse_edges: bool = False) -> None:
         """Range update from the pane's specular point, or count frames the radar sees past it.
 
         A pane returns 60 GHz only from the foot of the perpendicular from the radar, at range
@@ -342,6 +344,11 @@ class GlassPlaneTracker:
         s_foot = float((origin[:2] + rng * toward) @ direction(tr.theta_rad))
         e, margin = tr.extent, cfg.radar_edge_margin_m
         on_pane = e[0] + margin <= s_foot <= e[1] - margin and e[2] <= origin[2] <= e[3]
+        if coarse_edges:  # the extent may overshoot the pane by the beam's half-footprint at this range
+            core = max(margin, rng * math.tan(math.radians(cfg.radar_beamwidth_deg / 2)))
+            on_core = e[0] + core <= s_foot <= e[1] - core and on_pane
+        else:
+            on_core = on_pane
         bore = np.asarray(radar.boresight, np.float64)
         cos_off = float(np.r_[toward, 0.0] @ bore) / max(float(np.linalg.norm(bore)), 1e-9)
         in_beam = cos_off >= math.cos(math.radians(cfg.radar_beamwidth_deg / 2))
@@ -351,6 +358,8 @@ class GlassPlaneTracker:
             return
         gap = ranges - rng
         if (gap > cfg.release_margin_m).any() and not (np.abs(gap) <= cfg.release_margin_m).any():
+            if not on_core:  # maybe past the pane's true edge: no evidence either way
+                return
             tr.radar_past += 1
             if tr.radar_past >= cfg.release_frames:
                 tr.status = "released"

@@ -16,6 +16,10 @@ Approximations, chosen to keep a 640 x 480 frame (307k points) cheap:
   rays from points in the same endpoint voxel differ by under one voxel at the far end and coincide
   near the sensor; a voxel cut only by the dropped rays near a grazing surface may miss its miss.
   Rays longer than ``max_range_m`` are truncated there and deduplicated by their truncated end.
+* Towards the sensor rays are thinned: the part of a ray within [1/2^(L+1), 1/2^L] of its length is
+  cast only for one ray per endpoint cell of a lattice 2^L voxels coarse (L = 0..3), so rays there lie
+  no farther apart than at their ends, where every endpoint voxel has its ray. Near the sensor every
+  voxel is crossed by many rays; the thinning drops the repeats.
 * Rays are sampled every half voxel, not walked voxel by voxel as OctoMap's 3D DDA does, so a voxel
   whose corner a ray only clips can be skipped.
 * As OctoMap's ``insertPointCloud``, a voxel gets at most one miss and one hit per frame, and a voxel
@@ -34,6 +38,8 @@ import numpy as np
 from glassnav.config import VoxelConfig
 from glassnav.errors import GlassnavError, InputError
 
+
+_RAY_LEVELS = 4  # ray thinning levels towards the sensor (integrate)
 
 # Bytes per voxel: log-odds (float32), glass (float32), observed (bool).
 _VOXEL_BYTES = 4 + 4 + 1
@@ -91,7 +97,14 @@ class VoxelMap:
             rays = rays[:: math.ceil(len(rays) / cfg.max_rays)]
 
         free = np.zeros(win.size, bool)
-        free[win.linear(_samples(origin, rays, 0.5 * res))] = True
+        # Near the sensor rays crowd together: the part of each ray in [2^-(L+1), 2^-L] of its length is
+        # cast for one ray per distinct endpoint on a lattice 2^L voxels coarse, which keeps the rays'
+        # spacing there no wider than at their ends (module docstring).
+        for level in range(_RAY_LEVELS):
+            t0 = 0.0 if level == _RAY_LEVELS - 1 else 0.5 ** (level + 1)
+            free[win.ray_voxels(origin, rays, 0.5, t0, 0.5 ** level)] = True
+            if level < _RAY_LEVELS - 1:
+                rays = rays[win.first_per_voxel(win.linear(rays, 2 ** (level + 1)), 2 ** (level + 1))]
         hit = np.zeros(win.size, bool)
         hit[hit_lin] = True
         marked = np.zeros(win.size, bool)
@@ -253,30 +266,44 @@ class _Window:
         self.shape = tuple(int(s) for s in hi - self.lo)
         self.size = int(np.prod(self.shape))
 
-    def linear(self, points_m: np.ndarray) -> np.ndarray:
-        ijk = np.floor(points_m / self.res).astype(np.int64) - self.lo
-        return np.ravel_multi_index(ijk.T, self.shape)
+    def linear(self, points_m: np.ndarray, coarse: int = 1) -> np.ndarray:
+        """Linear index of each point's voxel, or of its cell on a lattice ``coarse`` voxels wide."""
+        ijk = (np.floor(points_m / self.res).astype(np.int64) - self.lo) // coarse
+        return np.ravel_multi_index(ijk.T, self._shape(coarse))
+
+    def _shape(self, coarse: int) -> tuple[int, ...]:
+        return tuple(-(-n // coarse) for n in self.shape)
+
+    def ray_voxels(self, origin_m: np.ndarray, ends_m: np.ndarray, step_voxels: float, t0: float = 0.0,
+                   t1: float = 1.0) -> np.ndarray:
+        """Linear indices of samples every ``step_voxels`` voxels along the part [t0, t1] (fractions of
+        the length, both ends included) of each ray from ``origin_m`` to ``ends_m`` (R, 3); computed in
+        voxel units, float32, one axis at a time."""
+        start = (origin_m / self.res - self.lo).astype(np.float32)  # (3,) in window voxel units
+        delta = (ends_m / self.res - self.lo).astype(np.float32) - start  # (R, 3)
+        length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+        count = (length * np.float32(t1 - t0) / np.float32(step_voxels)).astype(np.int64) + 2
+        ray = np.repeat(np.arange(len(ends_m), dtype=np.int32), count)
+        k = np.arange(int(count.sum()), dtype=np.int32) - np.repeat((np.cumsum(count) - count).astype(np.int32), count)
+        # Sample k at t0 + k * step along the ray, clamped to t1.
+        step_t = np.float32(step_voxels) / np.maximum(length, np.float32(1e-6))
+        t = np.minimum(np.float32(t0) + k * step_t[ray], np.float32(t1))
+        lin = np.zeros(len(t), np.int64)
+        for axis in range(3):
+            idx = np.floor(start[axis] + delta[ray, axis] * t).astype(np.int64)
+            np.clip(idx, 0, self.shape[axis] - 1, out=idx)  # float32 rounding at the window's faces
+            lin = lin * self.shape[axis] + idx
+        return lin
 
     def unravel(self, lin: np.ndarray) -> np.ndarray:
         return np.stack(np.unravel_index(lin, self.shape), axis=1)
 
-    def first_per_voxel(self, lin: np.ndarray) -> np.ndarray:
-        """Indices into ``lin`` that pick one entry per distinct voxel."""
-        owner = np.empty(self.size, np.int64)  # only cells written below are read back
+    def first_per_voxel(self, lin: np.ndarray, coarse: int = 1) -> np.ndarray:
+        """Indices into ``lin`` (from ``linear(..., coarse)``) that pick one entry per distinct cell."""
+        owner = np.empty(int(np.prod(self._shape(coarse))), np.int64)  # only cells written below are read
         idx = np.arange(len(lin))
         owner[lin] = idx
         return np.flatnonzero(owner[lin] == idx)
-
-
-def _samples(origin: np.ndarray, ends: np.ndarray, step: float) -> np.ndarray:
-    """Points every ``step`` metres from ``origin`` to each of ``ends`` (R, 3), both ends included."""
-    delta = ends - origin
-    length = np.linalg.norm(delta, axis=1)
-    count = np.floor(length / step).astype(np.int64) + 2
-    ray = np.repeat(np.arange(len(ends)), count)
-    k = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-    t = np.minimum(k * step, length[ray]) / np.maximum(length[ray], 1e-12)
-    return origin + delta[ray] * t[:, None]
 
 
 def _points(a, name: str) -> np.ndarray:

@@ -140,6 +140,22 @@ def test_opened_door_is_released_by_the_radar():
     assert tracker.tracks == [] and track.status == "released"
 
 
+def test_coarse_edges_keep_the_radar_off_a_prior_mask_overshoot():
+    """With the radar prior as mask, an extent can overshoot the pane by the beam's footprint: a radar
+    0.8 m inside the extent's end (less than 3 m * tan 20 deg = 1.09 m) must not release the pane."""
+    rng = np.random.default_rng(4)
+    tracker = run_frames(GlassPlaneTracker(), rng, 4, radar_sigma=0.005)
+    (track,) = tracker.confirmed()
+    near_edge = SENSOR + (track.extent[1] - 0.8) * T
+    past = beam(near_edge, near_edge - N, [6.5])
+    for _ in range(tracker.config.release_frames + 1):
+        tracker.update([], None, past, coarse_edges=True)
+    assert track.status == "confirmed" and track.radar_past == 0
+    for _ in range(tracker.config.release_frames):
+        tracker.update([], None, past)  # a tight mask: that is the pane, and the radar sees past it
+    assert track.status == "released"
+
+
 def test_gate_rejects_a_measurement_1m_away():
     tracker = GlassPlaneTracker()
     for _ in range(4):
