@@ -333,10 +333,18 @@ def render_markdown(result: dict, command: str) -> str:
     return "\n".join(lines + [""])
 
 
-def run(out: str | None, frames: int, repeats: int, what: str = "all") -> str:
+def run(out: str | None, frames: int, repeats: int, what: str = "all", scenes: list[str] | None = None,
+        max_frames: int | None = None) -> str:
     command = (f"glassnav bench --frames {frames} --repeats {repeats}" + (f" --only {what}" if what != "all" else "")
+               + (f" --scenes {','.join(scenes)}" if scenes else "") + (f" --max-frames {max_frames}" if max_frames else "")
                + (f" --out {out}" if out else ""))
     texts = []
+    if what in ("all", "maps"):
+        from glassnav.evaluation_report import bench_maps, maps_markdown
+
+        figures = Path(out).parent / "figures" if out else None
+        texts.append(maps_markdown(bench_maps(scenes=scenes, max_frames=max_frames, figures_dir=figures), command,
+                                   machine()))
     if what in ("all", "core"):
         texts.append(markdown(bench_core(frames=frames, repeats=repeats), command))
     if what in ("all", "model"):

@@ -32,8 +32,11 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(required=True, metavar="COMMAND")
 
-    p = sub.add_parser("replay", help="build maps from a recorded session folder")
-    p.add_argument("session", help="session folder (holding session.json and frames.csv)")
+    p = sub.add_parser("replay", help="build maps from a recording (session folder or ROS 2 bag)")
+    p.add_argument("session", metavar="RECORDING",
+                   help="a session folder (session.json + frames.csv), a ROS 2 bag folder (metadata.yaml), "
+                        "a .db3 or an .mcap file")
+    p.add_argument("--reader", choices=("session", "rosbag"), help="force a reader (default: guessed from the path)")
     p.add_argument("--out", required=True, help="output folder for the maps, config.json and summary.json")
     p.add_argument("--config", help="JSON or YAML file with configuration overrides")
     p.add_argument("--no-glass", action="store_true", help="depth-only baseline: glass handling off")
@@ -44,7 +47,39 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--rerun", action="store_true", help="open a rerun viewer and log every frame to it")
     p.add_argument("--rrd", help="save a rerun recording to this file instead (headless machines)")
     p.add_argument("--no-progress", action="store_true")
+    from glassnav.readers import rosbag
+
+    rosbag.add_arguments(p)
     p.set_defaults(func=_replay)
+
+    p = sub.add_parser("evaluate-map", help="score a replay's map against the scene it was simulated from")
+    from glassnav import evaluation
+
+    evaluation.add_arguments(p)
+    p.set_defaults(func=evaluation.run)
+
+    p = sub.add_parser("radar", help="print every frame's peaks of an Acconeer A121 .h5 recording")
+    from glassnav.sensors import acconeer_h5
+
+    acconeer_h5.add_arguments(p)
+    p.set_defaults(func=acconeer_h5.run)
+
+    p = sub.add_parser("record", help="record the live RealSense and XM125 into a session folder")
+    p.add_argument("out", help="new session folder")
+    p.add_argument("--radar-port", help="XM125 serial port (e.g. /dev/ttyUSB0); see --list-ports")
+    p.add_argument("--radar-usb", action="store_true", help="XM125 over USB instead of a serial port")
+    p.add_argument("--radar-mock", action="store_true", help="the client's mock radar (no hardware)")
+    p.add_argument("--radar-config", help="A121 session config JSON (default: the paper's, shipped)")
+    p.add_argument("--camera-serial", help="RealSense serial number (default: the first camera)")
+    p.add_argument("--camera-playback", help="play a RealSense SDK recording instead of a live camera")
+    p.add_argument("--size", default="640x480", help="colour and depth size WxH (default: %(default)s)")
+    p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--frames", type=int, help="stop after this many frames")
+    p.add_argument("--seconds", type=float, help="stop after this many seconds")
+    p.add_argument("--max-radar-age-ms", type=float, default=100.0,
+                   help="pair a camera frame only with a radar frame this recent (default: %(default)s)")
+    p.add_argument("--list-ports", action="store_true", help="list serial ports and RealSense cameras, then exit")
+    p.set_defaults(func=_record)
 
     p = sub.add_parser("demo", help="simulate a built-in glass scene, map it with and without glassnav, compare")
     p.add_argument("--out", default="glassnav-demo", help="folder for the session and the maps")
@@ -78,8 +113,11 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="time the update stage by stage beside OctoMap, and the simulator")
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--repeats", type=int, default=10)
-    p.add_argument("--only", choices=("core", "model", "tracking", "render"), help="run one part only")
-    p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md)")
+    p.add_argument("--only", choices=("core", "model", "tracking", "maps", "scale", "render"), help="run one part only")
+    p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md); figures go "
+                   "into a figures/ folder beside it")
+    p.add_argument("--scenes", help="maps: comma list of built-in scenes (default: all)")
+    p.add_argument("--max-frames", type=int, help="maps: at most this many frames per scene")
     p.set_defaults(func=_bench)
     return parser
 
@@ -128,8 +166,16 @@ def _replay(args) -> int:
         # maps, the heaviest part, every 5th frame.
         visualizer = make_visualizer(rerun=args.rerun and not args.rrd, rrd=args.rrd, max_rate_hz=0,
                                      maps_every_logged=5)
+    from glassnav.readers import guess_reader, open_recording, rosbag
+
+    kind = args.reader or guess_reader(args.session)
+    options = rosbag.options_from_args(args)
+    if options and kind != "rosbag":
+        raise GlassnavError(f"{args.session}: the ROS 2 bag options ({', '.join(sorted(options))}) apply to bags "
+                            f"only; this is read as a {kind}")
+    recording = open_recording(args.session, reader=kind, **options)
     try:
-        summary = replay(args.session, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
+        summary = replay(recording, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
                          progress=not (args.no_progress or args.quiet), visualizer=visualizer)
     finally:
         if visualizer is not None:
@@ -141,6 +187,31 @@ def _replay(args) -> int:
           f"{'; '.join(maps)}; median update {summary.timing_ms and _total(summary.timing_ms):.1f} ms")
     written = sorted(Path(p).name for p in summary.outputs.values())
     print(f"wrote into {args.out}: {', '.join(written)}")
+    return 0
+
+
+def _record(args) -> int:
+    from glassnav.config import parse_size
+    from glassnav.record import record
+    from glassnav.sensors.realsense import RealSenseCamera, list_devices
+    from glassnav.sensors.xm125 import XM125Radar, list_ports
+
+    if args.list_ports:
+        for port in list_ports():
+            print(f"serial: {port}")
+        for device in list_devices():
+            print(f"realsense: {device}")
+        return 0
+    width, height = parse_size(args.size)
+    with XM125Radar(config_path=args.radar_config, serial_port=args.radar_port, usb_device=args.radar_usb or None,
+                    mock=args.radar_mock) as radar, \
+            RealSenseCamera(width=width, height=height, fps=args.fps, serial=args.camera_serial,
+                            playback=args.camera_playback) as camera:
+        summary = record(args.out, camera, radar, max_frames=args.frames, max_seconds=args.seconds,
+                         max_radar_age_ms=args.max_radar_age_ms)
+    print(f"{summary.frames} frames written to {args.out} ({summary.camera_frames} camera frames, "
+          f"{summary.no_radar} without a recent radar frame, {summary.radar_untrusted} with untrusted radar); "
+          f"stopped by {summary.stopped_by}")
     return 0
 
 
@@ -210,7 +281,8 @@ def _simulate(args) -> int:
 def _bench(args) -> int:
     from glassnav.bench import run
 
-    print(run(args.out, args.frames, args.repeats, args.only or "all"))
+    scenes = args.scenes.split(",") if args.scenes else None
+    print(run(args.out, args.frames, args.repeats, args.only or "all", scenes=scenes, max_frames=args.max_frames))
     return 0
 
 

@@ -414,6 +414,12 @@ def atomic_write(path, write: Callable[[IO[bytes]], object]) -> Path:
     return path
 
 
+def write_json(path, data) -> Path:
+    """``data`` as indented JSON, written atomically (:func:`atomic_write`)."""
+    text = (json.dumps(data, indent=2) + "\n").encode()
+    return atomic_write(path, lambda f: f.write(text))
+
+
 def _check_grid(grid: GridMap) -> None:
     log_odds = np.asarray(grid.log_odds)
     if log_odds.ndim != 2 or 0 in log_odds.shape:

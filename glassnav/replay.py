@@ -8,7 +8,6 @@ actually used (``config.json``) and ``summary.json`` (frames, skipped frames and
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import os
 import time
@@ -20,6 +19,7 @@ import numpy as np
 
 from glassnav.config import GlassnavConfig
 from glassnav.errors import GlassnavError
+from glassnav.exports import write_json
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.readers import FrameFailure, open_recording
 
@@ -112,20 +112,10 @@ def write_outputs(costmap: GlassCostmap, out_dir: Path, summary: ReplaySummary) 
         occupied, is_glass = costmap.voxels.occupied()
         summary.voxels = {"occupied": int(len(occupied)), "glass": int(is_glass.sum()),
                           "memory_bytes": int(costmap.voxels.memory_bytes())}
-    _write_json(out_dir / "config.json", config_dict)
+    write_json(out_dir / "config.json", config_dict)
     summary.outputs = {k: str(v) for k, v in paths.items()}
     summary.outputs.update(config=str(out_dir / "config.json"), summary=str(out_dir / "summary.json"))
-    _write_json(out_dir / "summary.json", summary.to_dict())
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    write_json(out_dir / "summary.json", summary.to_dict())
 
 
 def _stats(values: list[float]) -> dict[str, float]:

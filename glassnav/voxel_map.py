@@ -20,8 +20,9 @@ Approximations, chosen to keep a 640 x 480 frame (307k points) cheap:
   cast only for one ray per endpoint cell of a lattice 2^L voxels coarse (L = 0..3), so rays there lie
   no farther apart than at their ends, where every endpoint voxel has its ray. Near the sensor every
   voxel is crossed by many rays; the thinning drops the repeats.
-* Rays are sampled every half voxel, not walked voxel by voxel as OctoMap's 3D DDA does, so a voxel
-  whose corner a ray only clips can be skipped.
+* Rays are sampled once per voxel length, not walked voxel by voxel as OctoMap's 3D DDA does, so a
+  voxel that a ray crosses near its corner or edge can be skipped by that ray; rays lie at most a
+  voxel apart (above), so its neighbours' rays cross it instead.
 * As OctoMap's ``insertPointCloud``, a voxel gets at most one miss and one hit per frame, and a voxel
   hit this frame gets no miss.
 """
@@ -87,8 +88,9 @@ class VoxelMap:
         if not len(pts) and not len(glass):
             return
 
-        # Everything this frame touches lies within max_range of the origin: one fixed-size window.
-        win = _Window(origin, cfg.max_range_m, res, cfg.block_voxels)
+        # Everything this frame touches lies in the box of the origin, the ray ends and the glass points.
+        box = np.concatenate([origin[None], hits, far, glass])
+        win = _Window(box.min(axis=0), box.max(axis=0), res, cfg.block_voxels)
         hit_lin = win.linear(hits)
         # One ray per distinct endpoint voxel, hits and truncated rays apart (module docstring).
         rays = np.concatenate([hits[win.first_per_voxel(hit_lin)],
@@ -102,7 +104,7 @@ class VoxelMap:
         # spacing there no wider than at their ends (module docstring).
         for level in range(_RAY_LEVELS):
             t0 = 0.0 if level == _RAY_LEVELS - 1 else 0.5 ** (level + 1)
-            free[win.ray_voxels(origin, rays, 0.5, t0, 0.5 ** level)] = True
+            free[win.ray_voxels(origin, rays, 1.0, t0, 0.5 ** level)] = True
             if level < _RAY_LEVELS - 1:
                 rays = rays[win.first_per_voxel(win.linear(rays, 2 ** (level + 1)), 2 ** (level + 1))]
         hit = np.zeros(win.size, bool)
@@ -258,11 +260,11 @@ class VoxelMap:
 class _Window:
     """Block-aligned dense voxel box covering one frame, for O(N) deduplication by scatter."""
 
-    def __init__(self, centre_m: np.ndarray, radius_m: float, res: float, b: int):
+    def __init__(self, lo_m: np.ndarray, hi_m: np.ndarray, res: float, b: int):
         self.res = res
         # One voxel of margin: a ray sample recomputed as origin + delta * t can round across a face.
-        self.lo = (np.floor((centre_m - radius_m) / res).astype(np.int64) - 1) // b * b
-        hi = (np.floor((centre_m + radius_m) / res).astype(np.int64) + 1) // b * b + b
+        self.lo = (np.floor(lo_m / res).astype(np.int64) - 1) // b * b
+        hi = (np.floor(hi_m / res).astype(np.int64) + 1) // b * b + b
         self.shape = tuple(int(s) for s in hi - self.lo)
         self.size = int(np.prod(self.shape))
 

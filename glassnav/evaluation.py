@@ -1,0 +1,297 @@
+"""Map quality against a scene's ground truth, for glassnav and its baselines on identical input.
+
+Which cells count: only those the sensors could have observed. From every pose of the trajectory,
+rays are cast on the ground-truth map across the camera's horizontal field of view out to the grid's
+obstacle range; a ray stops at the first ground-truth obstacle, glass included (every sensor here
+sees a pane's surface: the radar always, the camera where the segmenter finds it) and that cell
+counts. So a wall behind a pane is not expected, nor the back of a room the camera never faced.
+
+Metrics (:func:`map_metrics`), over the observable cells:
+
+* glass recall: share of ground-truth glass cells the map marks occupied within one cell;
+* opaque recall: the same for opaque obstacle cells (walls, furniture, window sills);
+* false obstacles: occupied cells farther than one cell from every ground-truth obstacle, over the
+  observable cells that are free in the ground truth;
+* IoU of occupied cells, with the same one-cell tolerance: TP / (TP + FN + FP), TP the truth
+  obstacle cells with a map obstacle within one cell, FN the others, FP the map obstacles with no
+  truth obstacle within one cell;
+* unknown: share of the observable cells the map leaves unknown.
+
+Methods (:data:`METHODS`), all fed the same rendered frames: ``depth_only`` (glassnav's grid with
+glass handling off, what nav2's obstacle layer does), ``octomap`` (pyoctomap's insertPointCloud of the
+same depth pixels at the same resolution, projected to 2D over the same height band), ``prior``
+(the radar prior as the glass mask), ``prior_tracker``, ``model`` (the shipped segmenter) and
+``model_tracker``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from glassnav.config import CameraConfig, GlassnavConfig, GridConfig
+from glassnav.errors import GlassnavError, InputError
+from glassnav.gridmap import GridMap
+
+METHODS = ("depth_only", "octomap", "prior", "prior_tracker", "model", "model_tracker")
+#: Methods whose input does not depend on the lighting (depth and radar are rendered independently of
+#: it), evaluated once per scene; the model methods run under every lighting condition.
+LIGHTING_FREE = ("depth_only", "octomap", "prior", "prior_tracker")
+
+
+# ---- observability and metrics ---------------------------------------------------------------------
+def visible_cells(truth: GridMap, world_from_cameras: list[np.ndarray], camera: CameraConfig,
+                  max_range_m: float) -> np.ndarray:
+    """(H, W) bool on ``truth``'s grid: cells some pose's camera could have observed (module docstring)."""
+    res = truth.resolution_m
+    blocked = truth.occupied_mask()
+    visible = np.zeros(truth.shape, bool)
+    half_fov = math.atan(camera.width / (2 * camera.fx))
+    n_rays = max(16, int(math.ceil(2 * half_fov * max_range_m / (0.5 * res))))
+    steps = np.arange(0.0, max_range_m, 0.5 * res)
+    for pose in world_from_cameras:
+        axis = pose[:3, 2]
+        yaw = math.atan2(axis[1], axis[0])
+        angles = yaw + np.linspace(-half_fov, half_fov, n_rays)
+        xy = pose[:2, 3][None, None, :] + steps[None, :, None] * np.stack([np.cos(angles), np.sin(angles)], -1)[:, None]
+        rc = truth.cell_of(xy.reshape(-1, 2)).reshape(n_rays, len(steps), 2)
+        inside = (rc[..., 0] >= 0) & (rc[..., 0] < truth.shape[0]) & (rc[..., 1] >= 0) & (rc[..., 1] < truth.shape[1])
+        r, c = np.clip(rc[..., 0], 0, truth.shape[0] - 1), np.clip(rc[..., 1], 0, truth.shape[1] - 1)
+        hit = blocked[r, c] & inside
+        # A ray sees every sample up to and including its first obstacle; none after it, none outside.
+        first = np.where(hit.any(axis=1), hit.argmax(axis=1), len(steps) - 1)
+        seen = (np.arange(len(steps))[None, :] <= first[:, None]) & np.minimum.accumulate(inside, axis=1)
+        visible[r[seen], c[seen]] = True
+    return visible
+
+
+def map_metrics(truth: GridMap, grid: GridMap, visible: np.ndarray, tolerance_cells: int = 1) -> dict:
+    """The metrics of the module docstring for ``grid`` against ``truth`` over ``visible`` cells."""
+    import cv2
+
+    if visible.shape != truth.shape:
+        raise InputError(f"visible must have the truth's shape {truth.shape}, got {visible.shape}")
+    rows, cols = np.nonzero(visible)
+    rc = grid.cell_of(truth.center_of(rows, cols))
+    inside = (rc[:, 0] >= 0) & (rc[:, 0] < grid.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < grid.shape[1])
+    occ = np.zeros(len(rows), bool)
+    near = np.zeros(len(rows), bool)
+    unknown = np.ones(len(rows), bool)
+    occ[inside] = grid.occupied_mask()[rc[inside, 0], rc[inside, 1]]
+    near[inside] = grid.occupied_near(rc[inside, 0], rc[inside, 1], tolerance_cells)
+    unknown[inside] = grid.occupancy()[rc[inside, 0], rc[inside, 1]] == -1
+    t_occ = truth.occupied_mask()[rows, cols]
+    t_glass = truth.glass_mask()[rows, cols]
+    k = 2 * tolerance_cells + 1
+    t_near = cv2.dilate(truth.occupied_mask().astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)[rows, cols]
+    opaque = t_occ & ~t_glass
+    far_free = ~t_near  # free in the truth and not next to an obstacle
+    tp, fn, fp = (near & t_occ).sum(), (~near & t_occ).sum(), (occ & ~t_near).sum()
+
+    def share(hit, of):
+        return float((hit & of).sum() / of.sum()) if of.any() else float("nan")
+
+    return {"glass_recall": share(near, t_glass), "opaque_recall": share(near, opaque),
+            "false_obstacles": share(occ, far_free), "iou": float(tp / (tp + fn + fp)) if tp + fn + fp else float("nan"),
+            "unknown": float(unknown.mean()) if len(unknown) else float("nan"),
+            "glass_cells": int(t_glass.sum()), "opaque_cells": int(opaque.sum()), "observable_cells": int(len(rows))}
+
+
+# ---- running the methods on the same frames -----------------------------------------------------------
+@dataclass(frozen=True)
+class SimFrame:
+    rgb: np.ndarray
+    depth: np.ndarray
+    radar: np.ndarray
+    world_from_base: np.ndarray
+
+
+def render_frames(scene, size: tuple[int, int], max_frames: int | None = None):
+    """The scene's trajectory rendered in memory: (rig, [SimFrame])."""
+    from glassnav.sim.geometry import build
+    from glassnav.sim.simulate import Rig, poses, render_frame
+
+    rig = Rig.for_scene(scene, size)
+    geometry = build(scene)
+    frames = []
+    for i, pose in enumerate(poses(scene, max_frames)):
+        frame, iq = render_frame(geometry, scene, rig, pose, i)
+        frames.append(SimFrame(frame.rgb, frame.depth, iq, pose))
+    return rig, frames
+
+
+def rig_config(rig, **changes) -> GlassnavConfig:
+    config = GlassnavConfig(camera=rig.camera, radar=rig.radar, base_from_camera=rig.base_from_camera.tolist(),
+                            camera_from_radar=rig.camera_from_radar.tolist())
+    return dataclasses.replace(config, **changes)
+
+
+def run_glassnav(frames: list, config: GlassnavConfig, segmenter=None) -> tuple[GridMap, dict]:
+    """Replay ``frames`` through GlassCostmap; the final map and the median ms of every stage."""
+    from glassnav.glass_costmap import GlassCostmap
+
+    costmap = GlassCostmap(config, segmenter=segmenter)
+    laps: dict[str, list[float]] = {}
+    totals = []
+    for f in frames:
+        t0 = time.perf_counter()
+        result = costmap.update(f.rgb, f.depth, f.radar, f.world_from_base)
+        totals.append((time.perf_counter() - t0) * 1e3)
+        for stage, ms in result.timings_ms.items():
+            laps.setdefault(stage, []).append(ms)
+    timings = {k: float(np.median(v)) for k, v in laps.items()}
+    timings["total"] = float(np.median(totals))
+    return costmap.grid_map(), timings
+
+
+def run_octomap(frames: list, config: GlassnavConfig) -> tuple[GridMap, dict]:
+    """OctoMap from the same depth pixels, projected to 2D over the grid's height band: a cell is
+    occupied when an occupied voxel lies in it within the band, free when only free ones do."""
+    try:
+        import pyoctomap
+    except ImportError:
+        raise GlassnavError("the OctoMap baseline needs pyoctomap: pip install 'glassnav[bench]'") from None
+    from glassnav.bench import depth_cloud_world
+
+    g = config.grid
+    tree = pyoctomap.OcTree(g.resolution_m)
+    times = []
+    for f in frames:
+        cloud, origin = depth_cloud_world(f.depth, config, f.world_from_base)
+        t0 = time.perf_counter()
+        tree.insertPointCloud(cloud, origin, max_range=g.raytrace_max_range_m)
+        times.append((time.perf_counter() - t0) * 1e3)
+    occupied, free = tree.extractPointCloud()
+    # pyoctomap's extractPointCloud reports each leaf at its centre plus half a voxel (its upper corner;
+    # keyToCoord gives the centre): shift back so the height band is applied to voxel centres.
+    half = 0.5 * tree.getResolution()
+    return project_voxels(occupied - half, free - half, g), {"total": float(np.median(times))}
+
+
+def project_voxels(occupied_xyz: np.ndarray, free_xyz: np.ndarray, grid: GridConfig) -> GridMap:
+    """Voxel centres (world frame, m) -> a 2D GridMap over ``grid``'s height band."""
+    res = grid.resolution_m
+    band = [np.asarray(p, float).reshape(-1, 3) for p in (occupied_xyz, free_xyz)]
+    band = [p[(p[:, 2] >= grid.min_height_m) & (p[:, 2] <= grid.max_height_m)] for p in band]
+    allp = np.concatenate(band + [np.zeros((1, 3))])
+    lo = np.floor(allp[:, :2].min(axis=0) / res).astype(int) - 1
+    hi = np.floor(allp[:, :2].max(axis=0) / res).astype(int) + 2
+    shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
+    log_odds = np.zeros(shape, np.float32)
+    observed = np.zeros(shape, bool)
+    for pts, value in ((band[1], grid.clamp_min), (band[0], grid.clamp_max)):  # occupied wins
+        cells = np.floor(pts[:, :2] / res).astype(int) - lo
+        log_odds[cells[:, 1], cells[:, 0]] = value
+        observed[cells[:, 1], cells[:, 0]] = True
+    return GridMap(log_odds=log_odds, glass=np.zeros(shape, np.float32), observed=observed,
+                   origin_xy_m=(float(lo[0] * res), float(lo[1] * res)), resolution_m=res,
+                   occupied_logodds=grid.occupied_logodds, free_logodds=grid.free_logodds,
+                   glass_threshold=grid.glass_threshold)
+
+
+def method_config(method: str, base: GlassnavConfig) -> GlassnavConfig:
+    return dataclasses.replace(base, glass=method != "depth_only", tracking=method.endswith("_tracker"))
+
+
+def evaluate_scene(scene, size: tuple[int, int] = (320, 240), lightings: tuple[str, ...] | None = None,
+                   methods: tuple[str, ...] = METHODS, segmenter=None, max_frames: int | None = None,
+                   keep_maps: bool = False) -> list[dict]:
+    """Every method on ``scene`` (its lighting-free methods once, the model ones per lighting).
+
+    Returns rows {"scene", "lighting", "method", metrics..., "timing_ms": {...}, "frames"} (plus
+    "map": the GridMap when ``keep_maps``).
+    """
+    from glassnav.sim.ground_truth import ground_truth_map
+
+    lightings = lightings or (scene.lighting,)
+    rows = []
+    truth = visible = None
+    for k, lighting in enumerate(lightings):
+        lit = scene.with_lighting(lighting)
+        rig, frames = render_frames(lit, size, max_frames)
+        config = rig_config(rig)
+        if truth is None:
+            truth = ground_truth_map(scene, config.grid)
+            cams = [f.world_from_base @ rig.base_from_camera for f in frames]
+            visible = visible_cells(truth, cams, config.camera, config.grid.obstacle_max_range_m)
+        for method in methods:
+            if method in LIGHTING_FREE and k > 0:
+                continue
+            if method.startswith("model") and segmenter is None:
+                continue
+            if method == "octomap":
+                grid, timing = run_octomap(frames, config)
+            else:
+                seg = segmenter if method.startswith("model") else None
+                grid, timing = run_glassnav(frames, method_config(method, config), seg)
+            row = {"scene": scene.name, "lighting": lighting if method not in LIGHTING_FREE else "any",
+                   "method": method, "frames": len(frames), **map_metrics(truth, grid, visible), "timing_ms": timing}
+            if keep_maps:
+                row["map"], row["truth"] = grid, truth
+            rows.append(row)
+    return rows
+
+
+# ---- glassnav evaluate-map ---------------------------------------------------------------------------
+def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, size: tuple[int, int] | None = None) -> dict:
+    """Metrics of a replay's ``map.npz`` against a scene file. The observable cells come from the poses
+    and camera of the session that was replayed (``summary.json`` names it) when it can be opened, else
+    from the scene's trajectory and rig."""
+    from glassnav.exports import load_map
+    from glassnav.sim.ground_truth import ground_truth_map
+    from glassnav.sim.library import resolve
+    from glassnav.sim.simulate import Rig, poses
+
+    result = Path(result_dir)
+    path = result / "map.npz" if result.is_dir() else result
+    grid = load_map(path)
+    scene = resolve(str(scene_path))
+    rig = Rig.for_scene(scene, size)
+    config = rig_config(rig)
+    config = dataclasses.replace(config, grid=dataclasses.replace(config.grid, resolution_m=grid.resolution_m))
+    truth = ground_truth_map(scene, config.grid)
+    camera, cams, source = config.camera, [p @ rig.base_from_camera for p in poses(scene)], "scene trajectory"
+    session = _replayed_session(result)
+    if session is not None:
+        world_from_base = [r.world_from_base for r in session.records if r.world_from_base is not None]
+        if world_from_base:
+            camera, source = session.camera, f"session {session.root}"
+            cams = [p @ session.base_from_camera for p in world_from_base]
+    visible = visible_cells(truth, cams, camera, config.grid.obstacle_max_range_m)
+    return {"map": str(path), "scene": scene.name, "poses_from": source, **map_metrics(truth, grid, visible)}
+
+
+def _replayed_session(result: Path):
+    """The session a replay output folder was made from, or None."""
+    from glassnav.session import Session
+
+    try:
+        summary = json.loads((result / "summary.json").read_text())
+        return Session.open(summary["session"])
+    except (OSError, ValueError, KeyError, TypeError, GlassnavError):
+        return None
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("result", help="a replay output folder (holding map.npz) or a map .npz / nav2 .yaml")
+    parser.add_argument("scene", help="the scene file the session was simulated from, or a built-in name")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def run(args) -> int:
+    metrics = evaluate_map(args.result, args.scene)
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+        return 0
+    for key in ("glass_recall", "opaque_recall", "false_obstacles", "iou", "unknown"):
+        print(f"{key:16s} {metrics[key]:.3f}")
+    print(f"cells: {metrics['observable_cells']} observable, {metrics['glass_cells']} glass, "
+          f"{metrics['opaque_cells']} opaque (observable from the {metrics['poses_from']})")
+    return 0

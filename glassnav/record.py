@@ -1,0 +1,173 @@
+"""``glassnav record OUT/``: live camera + radar into a session v1 folder (docs/session-format.md).
+
+The camera drives the loop: each colour + depth frame is paired with the newest radar frame no older
+than ``max_radar_age_ms`` (the radar runs in its own thread at its own rate) and written at once.
+Every frame is complete on disk (images, radar array) before its row reaches frames.csv, so an
+interrupted recording lists only complete frames. Ctrl-C (SIGINT) or SIGTERM stop the loop between
+frames; the folder is then closed cleanly. Radar flags go to ``radar_flags.csv`` beside frames.csv
+(a saturated frame is recorded, and marked untrusted there); ``record.json`` holds the counts.
+
+Sources are duck-typed, so tests and other sensors can stand in:
+
+* camera: ``camera_config`` (CameraConfig), ``read()`` -> object with ``stamp_ns``, ``rgb`` uint8
+  (H, W, 3) RGB, ``depth`` uint16 (H, W) aligned to rgb; None when a recording ends; ``close()``.
+* radar: ``radar_config`` (RadarConfig), ``read()`` -> object with ``stamp_ns``, ``iq`` complex
+  (sweeps, points), and optionally ``data_saturated``, ``frame_delayed``, ``calibration_needed``,
+  ``temperature``; ``close()``.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from glassnav.errors import GlassnavError
+from glassnav.exports import write_json
+from glassnav.sensors import radar_trusted
+from glassnav.session import SessionWriter
+
+log = logging.getLogger("glassnav")
+
+FLAG_COLUMNS = ("index", "radar_stamp_ns", "data_saturated", "frame_delayed", "calibration_needed",
+                "temperature", "trusted")
+
+
+@dataclass
+class RecordSummary:
+    out: str
+    frames: int = 0  # complete frames written and listed in frames.csv
+    camera_frames: int = 0
+    no_radar: int = 0  # camera frames dropped: no radar frame recent enough
+    radar_frames: int = 0
+    radar_untrusted: int = 0  # saturated or needing calibration
+    stopped_by: str = ""  # "signal", "frames", "seconds", "end of input", or an error message
+    wall_time_s: float = 0.0
+    options: dict = field(default_factory=dict)
+
+
+class _LatestRadar:
+    """Reads the radar in a thread and keeps the newest frame."""
+
+    def __init__(self, radar):
+        self.radar, self.frame, self.count, self.error = radar, None, 0, None
+        self._lock, self._stop = threading.Lock(), threading.Event()
+        self._thread = threading.Thread(target=self._run, name="glassnav-radar", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.radar.read()
+            except Exception as exc:  # the sensor's own errors; reported by the main loop
+                self.error = exc
+                return
+            with self._lock:
+                self.frame, self.count = frame, self.count + 1
+
+    def latest(self):
+        with self._lock:
+            return self.frame
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, camera_from_radar=None,
+           max_frames: int | None = None, max_seconds: float | None = None, max_radar_age_ms: float = 100.0,
+           clock=time.monotonic) -> RecordSummary:
+    """Record until ``max_frames``, ``max_seconds``, the end of the camera's input, or SIGINT/SIGTERM."""
+    out = Path(out_dir)
+    if (out / "frames.csv").exists():
+        raise GlassnavError(f"{out}: already holds a recording (frames.csv); choose an empty folder")
+    base_from_camera = np.eye(4) if base_from_camera is None else np.asarray(base_from_camera, float)
+    camera_from_radar = np.eye(4) if camera_from_radar is None else np.asarray(camera_from_radar, float)
+    summary = RecordSummary(out=str(out), options={"max_frames": max_frames, "max_seconds": max_seconds,
+                                                   "max_radar_age_ms": max_radar_age_ms})
+    stop = threading.Event()
+    handlers = _install_stop_handlers(stop)
+    start = clock()
+    reader = _LatestRadar(radar)
+    try:
+        with SessionWriter(out, camera.camera_config, radar.radar_config, base_from_camera,
+                           camera_from_radar) as writer, open(out / "radar_flags.csv", "w", newline="") as flags_file:
+            flags = csv.writer(flags_file)
+            flags.writerow(FLAG_COLUMNS)
+            summary.stopped_by = _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock,
+                                       max_frames, max_seconds, max_radar_age_ms * 1e6)
+    finally:
+        reader.stop()
+        _restore_handlers(handlers)
+        summary.radar_frames = reader.count
+        summary.wall_time_s = clock() - start
+        write_json(out / "record.json", asdict(summary))
+    return summary
+
+
+def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock, max_frames, max_seconds,
+          max_age_ns) -> str:
+    while True:
+        if stop.is_set():
+            return "signal"
+        if max_frames is not None and summary.frames >= max_frames:
+            return "frames"
+        if max_seconds is not None and clock() - start >= max_seconds:
+            return "seconds"
+        if reader.error is not None:
+            raise GlassnavError(f"radar stopped: {reader.error}") from reader.error
+        frame = camera.read()
+        if frame is None:
+            return "end of input"
+        summary.camera_frames += 1
+        radar = reader.latest()
+        if radar is None or abs(int(frame.stamp_ns) - int(radar.stamp_ns)) > max_age_ns:
+            summary.no_radar += 1
+            continue
+        trusted = radar_trusted(radar)
+        summary.radar_untrusted += not trusted
+        # Signals are held off while one frame is written, so none is left half-done.
+        with _signals_deferred():
+            index = writer.count
+            writer.add(frame.rgb, frame.depth, np.asarray(radar.iq), None, stamp_ns=int(frame.stamp_ns))
+            flags.writerow([index, int(radar.stamp_ns), int(bool(getattr(radar, "data_saturated", False))),
+                            int(bool(getattr(radar, "frame_delayed", False))),
+                            int(bool(getattr(radar, "calibration_needed", False))),
+                            getattr(radar, "temperature", ""), int(trusted)])
+            flags_file.flush()
+            summary.frames += 1
+
+
+def _install_stop_handlers(stop: threading.Event):
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old[sig] = signal.signal(sig, lambda *_: stop.set())
+    return old
+
+
+def _restore_handlers(old: dict) -> None:
+    for sig, handler in old.items():
+        signal.signal(sig, handler)
+
+
+class _signals_deferred:
+    """Block SIGINT/SIGTERM delivery for the duration (main thread, POSIX); a no-op elsewhere."""
+
+    def __enter__(self):
+        self._mask = None
+        if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
+            self._mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._mask)

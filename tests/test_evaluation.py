@@ -1,0 +1,138 @@
+"""Map metrics on hand-made grids with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from glassnav.config import CameraConfig, GridConfig
+from glassnav.evaluation import evaluate_map, map_metrics, project_voxels, visible_cells
+from glassnav.exports import save_npz
+from glassnav.geometry import from_xy_yaw
+from glassnav.gridmap import GridMap
+
+G = GridConfig()
+RES = 0.1
+
+
+def grid(occupied=(), glass=(), free=None, shape=(20, 20), origin=(0.0, 0.0)) -> GridMap:
+    """A map with ``occupied`` / ``glass`` (row, col) cells, every other cell free (or unknown outside
+    ``free``, a bool mask)."""
+    log_odds = np.full(shape, G.clamp_min, np.float32)
+    observed = np.ones(shape, bool) if free is None else free.copy()
+    g = np.zeros(shape, np.float32)
+    for r, c in occupied:
+        log_odds[r, c], observed[r, c] = G.clamp_max, True
+    for r, c in glass:
+        log_odds[r, c], g[r, c], observed[r, c] = G.clamp_max, G.glass_clamp_max, True
+    log_odds[~observed] = 0.0
+    return GridMap(log_odds=log_odds, glass=g, observed=observed, origin_xy_m=origin, resolution_m=RES,
+                   occupied_logodds=G.occupied_logodds, free_logodds=G.free_logodds, glass_threshold=G.glass_threshold)
+
+
+# Truth: an opaque wall along column 15 (rows 0..19) and a pane along row 5, columns 2..11 (10 cells).
+WALL = [(r, 15) for r in range(20)]
+PANE = [(5, c) for c in range(2, 12)]
+TRUTH = grid(occupied=WALL, glass=PANE)
+ALL = np.ones((20, 20), bool)
+
+
+def test_perfect_map_scores_one():
+    m = map_metrics(TRUTH, TRUTH, ALL)
+    assert m["glass_recall"] == 1.0 and m["opaque_recall"] == 1.0 and m["iou"] == 1.0
+    assert m["false_obstacles"] == 0.0 and m["unknown"] == 0.0
+    assert m["glass_cells"] == 10 and m["opaque_cells"] == 20 and m["observable_cells"] == 400
+
+
+def test_depth_only_map_misses_the_pane():
+    m = map_metrics(TRUTH, grid(occupied=WALL), ALL)
+    assert m["glass_recall"] == 0.0 and m["opaque_recall"] == 1.0
+    assert m["iou"] == pytest.approx(20 / 30)  # 20 matched, 10 missed, none false
+
+
+def test_one_cell_offset_is_tolerated_two_are_not():
+    shifted = grid(occupied=WALL, glass=[(6, c) for c in range(2, 12)])
+    assert map_metrics(TRUTH, shifted, ALL)["glass_recall"] == 1.0
+    far = grid(occupied=WALL, glass=[(7, c) for c in range(2, 12)])
+    m = map_metrics(TRUTH, far, ALL)
+    assert m["glass_recall"] == 0.0
+    # The pane two cells off is ten false obstacles among the free cells away from every obstacle.
+    free_far = 400 - 30 - len({(r + dr, c + dc) for r, c in WALL + PANE for dr in (-1, 0, 1) for dc in (-1, 0, 1)
+                              if 0 <= r + dr < 20 and 0 <= c + dc < 20} - set(WALL + PANE))
+    assert m["false_obstacles"] == pytest.approx(10 / free_far)
+    assert m["iou"] == pytest.approx(20 / (20 + 10 + 10))
+
+
+def test_half_the_pane_and_unknown_cells():
+    free = np.zeros((20, 20), bool)
+    free[:, :10] = True  # the map saw the left half only
+    m = map_metrics(TRUTH, grid(occupied=[], glass=[(5, c) for c in range(2, 7)], free=free), ALL)
+    assert m["glass_recall"] == pytest.approx(0.6)  # columns 2..7 (7 within one cell of 6) of 2..11
+    assert m["opaque_recall"] == 0.0
+    assert m["unknown"] == pytest.approx(200 / 400)
+
+
+def test_only_observable_cells_count():
+    visible = np.zeros((20, 20), bool)
+    visible[:, :8] = True  # the pane's columns 2..7 only; the wall never observable
+    m = map_metrics(TRUTH, grid(occupied=WALL, glass=[(5, c) for c in range(2, 5)]), visible)
+    assert m["glass_cells"] == 6 and m["opaque_cells"] == 0
+    assert m["glass_recall"] == pytest.approx(4 / 6)  # columns 2..5
+    assert math.isnan(m["opaque_recall"])
+
+
+def test_a_map_on_another_origin_is_compared_in_world_coordinates():
+    offset = grid(occupied=[(r + 3, 15 + 2) for r, _ in WALL[:17]], glass=[(8, c + 2) for c in range(2, 12)],
+                  shape=(25, 25), origin=(-0.2, -0.3))
+    m = map_metrics(TRUTH, offset, ALL)
+    # Wall rows 0..16 are mapped; row 17 is within one cell of row 16, rows 18 and 19 are not.
+    assert m["glass_recall"] == 1.0 and m["opaque_recall"] == pytest.approx(18 / 20)
+
+
+def test_visibility_stops_at_the_first_obstacle():
+    truth = grid(occupied=[(r, 10) for r in range(20)])  # a wall at x = 1.0..1.1 m
+    cam = CameraConfig().scaled_to(64, 48)
+    camera_pose = from_xy_yaw(0.25, 1.0, 0.0) @ np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0.5], [0, 0, 0, 1.0]])
+    visible = visible_cells(truth, [camera_pose], cam, max_range_m=5.0)
+    assert visible[10, 10] and visible[10, 5]  # the wall cell itself and the space before it
+    assert not visible[10, 11:].any()  # nothing behind the wall
+    assert not visible[10, 0]  # behind the camera
+    half = math.atan(cam.width / (2 * cam.fx))
+    # At x = 0.75 m (0.5 m ahead) the field of view is 2 * 0.5 * tan(half) wide.
+    seen_rows = np.flatnonzero(visible[:, 7])
+    width_m = (seen_rows.max() - seen_rows.min() + 1) * RES
+    assert width_m == pytest.approx(2 * 0.5 * math.tan(half), abs=2 * RES)
+
+
+def test_project_voxels_band_and_occupied_wins():
+    occ = np.array([[0.05, 0.05, 0.025], [0.05, 0.05, 0.9], [0.35, 0.05, 2.5]])  # floor, in band, above
+    free = np.array([[0.05, 0.05, 0.5], [0.15, 0.05, 0.5]])
+    m = project_voxels(occ, free, GridConfig(resolution_m=0.1))
+    c_both = m.cell_of(np.array([[0.05, 0.05]]))[0]
+    c_free = m.cell_of(np.array([[0.15, 0.05]]))[0]
+    c_above = m.cell_of(np.array([[0.35, 0.05]]))[0]
+    occupancy = m.occupancy()
+    assert occupancy[c_both[0], c_both[1]] == 100 and occupancy[c_free[0], c_free[1]] == 0
+    inside = 0 <= c_above[0] < occupancy.shape[0] and 0 <= c_above[1] < occupancy.shape[1]
+    assert not inside or occupancy[c_above[0], c_above[1]] == -1  # above the band: no obstacle for the robot
+
+
+def test_octomap_voxel_centres_are_shifted_back():
+    pyoctomap = pytest.importorskip("pyoctomap")
+    tree = pyoctomap.OcTree(0.05)
+    tree.insertPointCloud(np.array([[1.01, 0.01, 0.01]]), np.array([0.0, 0.0, 0.02]), max_range=5.0)
+    occupied, _ = tree.extractPointCloud()
+    centre = np.asarray(occupied)[0] - 0.025
+    key_centre = np.asarray(tree.keyToCoord(tree.coordToKey(np.array([1.01, 0.01, 0.01]))))
+    assert np.allclose(centre, key_centre, atol=1e-6)  # what run_octomap relies on
+
+
+def test_evaluate_map_reads_a_replay_result(tmp_path):
+    from glassnav.sim.ground_truth import ground_truth_map
+    from glassnav.sim.library import builtin
+
+    truth = ground_truth_map(builtin("pane_room"))
+    save_npz(truth, tmp_path / "map.npz")
+    m = evaluate_map(tmp_path, "pane_room")
+    assert m["glass_recall"] == 1.0 and m["opaque_recall"] == 1.0 and m["false_obstacles"] == 0.0
+    assert m["glass_cells"] > 0

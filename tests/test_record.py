@@ -1,0 +1,142 @@
+import csv
+import json
+import os
+import signal
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from glassnav.config import CameraConfig, RadarConfig
+from glassnav.errors import GlassnavError
+from glassnav.record import record
+from glassnav.session import Session
+
+W, H = 64, 48
+
+
+class FakeCamera:
+    """Frames every 33 ms whose pixels encode their number; ``on_frame(n)`` runs before frame n."""
+
+    def __init__(self, count=10, on_frame=None):
+        self.camera_config = CameraConfig().scaled_to(W, H)
+        self.count, self.n, self.on_frame = count, 0, on_frame
+
+    def read(self):
+        if self.n >= self.count:
+            return None
+        if self.on_frame:
+            self.on_frame(self.n)
+        n, self.n = self.n, self.n + 1
+        rgb = np.full((H, W, 3), n, np.uint8)
+        depth = np.full((H, W), 1000 + n, np.uint16)
+        return SimpleNamespace(stamp_ns=n * 33_000_000, rgb=rgb, depth=depth)
+
+    def close(self):
+        pass
+
+
+class FakeRadar:
+    """Frames stamped 'now' on the camera's clock (the latest camera stamp); every third saturated."""
+
+    def __init__(self, camera):
+        self.radar_config, self.camera, self.n = RadarConfig(), camera, 0
+
+    def read(self):
+        import time
+
+        time.sleep(0.002)
+        self.n += 1
+        iq = np.full((3, self.radar_config.num_points), self.n, np.complex64)
+        return SimpleNamespace(stamp_ns=max(self.camera.n - 1, 0) * 33_000_000, iq=iq,
+                               data_saturated=self.n % 3 == 0, frame_delayed=False, calibration_needed=False,
+                               temperature=25)
+
+    def close(self):
+        pass
+
+
+def _wait_for_radar(camera):
+    """Hold the first frame until the radar thread has delivered one."""
+    import time
+
+    def hook(n):
+        if n == 0:
+            time.sleep(0.05)
+        camera.hook_calls = n
+
+    return hook
+
+
+def test_records_every_frame_complete_with_radar_flags(tmp_path):
+    camera = FakeCamera(count=8)
+    camera.on_frame = _wait_for_radar(camera)
+    summary = record(tmp_path / "rec", camera, FakeRadar(camera), max_radar_age_ms=1000)
+    assert summary.stopped_by == "end of input"
+    assert summary.camera_frames == 8 and summary.frames + summary.no_radar == 8 and summary.frames >= 7
+    session = Session.open(tmp_path / "rec")
+    assert len(session) == summary.frames
+    for i in range(len(session)):
+        frame = session[i]
+        n = int(frame.rgb[0, 0, 0])
+        assert frame.depth[0, 0] == 1000 + n and frame.stamp_ns == n * 33_000_000
+        assert frame.radar.shape == (3, RadarConfig().num_points)
+    with open(tmp_path / "rec" / "radar_flags.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["index"]) for r in rows] == list(range(summary.frames))
+    assert all(r["trusted"] == str(1 - int(r["data_saturated"])) for r in rows)
+    saved = json.loads((tmp_path / "rec" / "record.json").read_text())
+    assert saved["frames"] == summary.frames and saved["radar_frames"] >= 1
+
+
+def test_sigint_stops_between_frames_and_keeps_every_written_frame(tmp_path):
+    def interrupt(n):
+        if n == 0:
+            import time
+
+            time.sleep(0.05)
+        if n == 5:  # a Ctrl-C while the camera is delivering frame 5
+            os.kill(os.getpid(), signal.SIGINT)
+
+    camera = FakeCamera(count=50, on_frame=interrupt)
+    previous = signal.getsignal(signal.SIGINT)
+    summary = record(tmp_path / "rec", camera, FakeRadar(camera), max_radar_age_ms=1000)
+    assert signal.getsignal(signal.SIGINT) is previous  # handlers restored
+    assert summary.stopped_by == "signal"
+    session = Session.open(tmp_path / "rec")
+    assert len(session) == summary.frames and 4 <= summary.frames <= 6
+    for i in range(len(session)):  # every listed frame reads back whole
+        assert session[i].rgb.shape == (H, W, 3)
+    assert sorted(p.name for p in (tmp_path / "rec" / "rgb").iterdir()) == [f"{i:06d}.png" for i in range(len(session))]
+
+
+def test_stale_radar_drops_the_camera_frame_and_counts_it(tmp_path):
+    camera = FakeCamera(count=4)
+    radar = FakeRadar(camera)
+    radar.read_original = radar.read
+
+    def old_frame():
+        frame = radar.read_original()
+        frame.stamp_ns -= 10_000_000_000  # 10 s old
+        return frame
+
+    radar.read = old_frame
+    camera.on_frame = _wait_for_radar(camera)
+    summary = record(tmp_path / "rec", camera, radar, max_radar_age_ms=100)
+    assert summary.frames == 0 and summary.no_radar == 4
+
+
+def test_refuses_a_folder_that_holds_a_recording(tmp_path):
+    camera = FakeCamera(count=2)
+    camera.on_frame = _wait_for_radar(camera)
+    record(tmp_path / "rec", camera, FakeRadar(camera), max_radar_age_ms=1000)
+    camera2 = FakeCamera(count=2)
+    with pytest.raises(GlassnavError, match="already holds a recording"):
+        record(tmp_path / "rec", camera2, FakeRadar(camera2))
+
+
+def test_max_frames(tmp_path):
+    camera = FakeCamera(count=20)
+    camera.on_frame = _wait_for_radar(camera)
+    summary = record(tmp_path / "rec", camera, FakeRadar(camera), max_frames=3, max_radar_age_ms=1000)
+    assert summary.frames == 3 and summary.stopped_by == "frames"
