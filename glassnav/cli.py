@@ -44,6 +44,9 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="stop at the first bad frame instead of skipping it")
     p.add_argument("--maps", choices=("2d", "3d", "both"), help="maps to build (default: the config's, 2d)")
     p.add_argument("--tracking", action="store_true", help="track panes over time (config.tracking)")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+                   help="save the map state to OUT/checkpoint.npz every N frames (and on Ctrl-C)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--rerun", action="store_true", help="open a rerun viewer and log every frame to it")
     p.add_argument("--rrd", help="save a rerun recording to this file instead (headless machines)")
     p.add_argument("--no-progress", action="store_true")
@@ -176,7 +179,8 @@ def _replay(args) -> int:
     recording = open_recording(args.session, reader=kind, **options)
     try:
         summary = replay(recording, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
-                         progress=not (args.no_progress or args.quiet), visualizer=visualizer)
+                         progress=not (args.no_progress or args.quiet), visualizer=visualizer,
+                         checkpoint_every=args.checkpoint_every, resume=args.resume)
     finally:
         if visualizer is not None:
             visualizer.close()

@@ -48,3 +48,7 @@ class MissingExtraError(GlassnavError, ImportError):
 
 class ModelError(GlassnavError):
     """A model or weights file cannot be used: unknown format, missing or unexpected keys, bad card."""
+
+
+class CheckpointError(GlassnavError):
+    """A saved costmap state cannot be used: unreadable, another format, or another configuration."""

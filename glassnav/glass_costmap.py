@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
@@ -61,7 +62,12 @@ class FrameResult:
 
 
 class GlassCostmap:
-    """Glass-aware costmap for a nav loop: call :meth:`update` once per synchronised frame."""
+    """Glass-aware costmap for a nav loop: call :meth:`update` once per synchronised frame.
+
+    Threads: one thread calls ``update``; any number may read meanwhile through ``grid_map``,
+    ``occupancy``, ``costmap``, ``export`` and ``save_state``, which see the state after a whole
+    frame, never part of one (a lock held while a frame is applied, a few milliseconds).
+    """
 
     def __init__(self, config: GlassnavConfig | None = None, segmenter: Segmenter | Callable | None = None,
                  radar_background: np.ndarray | None = None, visualizer=None):
@@ -91,6 +97,7 @@ class GlassCostmap:
             self.tracker = GlassPlaneTracker(self.config.tracker)
         self._world_from_base = np.eye(4)
         self._told_no_model = False
+        self._lock = threading.RLock()
         self.frames = 0
 
     @classmethod
@@ -142,34 +149,37 @@ class GlassCostmap:
         if glass.plane is not None:
             normal_xy = (world_from_camera[:3, :3] @ glass.plane.normal)[:2]
             normal_xy = normal_xy if np.hypot(*normal_xy) > 0.5 else None  # a pane far from vertical
-        tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
-        if self.tracker is not None:
-            tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
-            if len(track_points):
-                own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
-                grid_points = np.concatenate([points_world, track_points])
-                normal_xy = _fill_normals(np.concatenate([own, track_normals]), grid_points, world_from_camera)
-            if self.voxels is not None:
-                step = self.config.voxel.resolution_m / 2
-                voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
-                voxel_forget = [_quad_points(t, step) for t in self.tracker.removed if t.status == "released"]
-        clock.lap("tracking")
-
         scan = self._scan.extract(depth_m, world_from_camera)
         clock.lap("scan")
-        if self.grid is not None:
-            self.grid.integrate(scan, grid_points, beam, normal_xy, forget)
-        clock.lap("grid")
-        if self.voxels is not None:
-            for released in voxel_forget or ():
-                self.voxels.release(released, self.config.voxel.glass_clamp_max)
-            self.voxels.integrate(self._depth_points(depth_m, world_from_camera), world_from_camera[:3, 3],
-                                  voxel_glass)
-            clock.lap("voxels")
-        if self.depth_only is not None:
-            self.depth_only.integrate(scan, np.zeros((0, 3)), None)
-        self._world_from_base = world_from_base
-        self.frames += 1
+        # Everything that changes the costmap's state happens under the lock, so that a planner thread
+        # reading a snapshot (grid_map, occupancy, costmap, export) sees whole frames only.
+        with self._lock:
+            tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
+            if self.tracker is not None:
+                tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
+                if len(track_points):
+                    own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
+                    grid_points = np.concatenate([points_world, track_points])
+                    normal_xy = _fill_normals(np.concatenate([own, track_normals]), grid_points, world_from_camera)
+                if self.voxels is not None:
+                    step = self.config.voxel.resolution_m / 2
+                    voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
+                    voxel_forget = [_quad_points(t, step) for t in self.tracker.removed if t.status == "released"]
+            clock.lap("tracking")
+
+            if self.grid is not None:
+                self.grid.integrate(scan, grid_points, beam, normal_xy, forget)
+            clock.lap("grid")
+            if self.voxels is not None:
+                for released in voxel_forget or ():
+                    self.voxels.release(released, self.config.voxel.glass_clamp_max)
+                self.voxels.integrate(self._depth_points(depth_m, world_from_camera), world_from_camera[:3, 3],
+                                      voxel_glass)
+                clock.lap("voxels")
+            if self.depth_only is not None:
+                self.depth_only.integrate(scan, np.zeros((0, 3)), None)
+            self._world_from_base = world_from_base
+            self.frames += 1
         result = FrameResult(mask, prior, detection, range_m, points_world.astype(np.float32), glass.plane,
                              world_from_base, scan.valid_fraction, nonfinite, clock.laps, tuple(tracks), depth_m)
         if self.visualizer.enabled:
@@ -265,7 +275,8 @@ class GlassCostmap:
         """Dense snapshot of the grid (a copy: later updates do not change it)."""
         if self.grid is None:
             raise ConfigError(f"this costmap keeps no 2D grid (config.maps = {self.config.maps!r})")
-        return self.grid.to_map()
+        with self._lock:
+            return self.grid.to_map()
 
     def occupancy(self) -> np.ndarray:
         """int8 (H, W) -1 unknown / 0 free / 100 occupied, row 0 at the map origin."""
@@ -284,15 +295,30 @@ class GlassCostmap:
         from glassnav.exports import write_all
 
         paths = {}
-        if self.grid is not None:
-            paths.update(write_all(self.grid_map(), self.config.costmap, out_dir, config_dict=self.config_dict()))
-        if self.voxels is not None:
-            Path(out_dir).mkdir(parents=True, exist_ok=True)
-            paths["voxels_ply"] = self.voxels.export_ply(Path(out_dir) / "voxels.ply")
-            bt = self.voxels.export_octomap(Path(out_dir) / "voxels.bt")
-            if bt is not None:
-                paths["voxels_bt"] = bt
+        with self._lock:  # every file of one call shows the same frames
+            if self.grid is not None:
+                paths.update(write_all(self.grid_map(), self.config.costmap, out_dir, config_dict=self.config_dict()))
+            if self.voxels is not None:
+                Path(out_dir).mkdir(parents=True, exist_ok=True)
+                paths["voxels_ply"] = self.voxels.export_ply(Path(out_dir) / "voxels.ply")
+                bt = self.voxels.export_octomap(Path(out_dir) / "voxels.bt")
+                if bt is not None:
+                    paths["voxels_bt"] = bt
         return paths
+
+    def save_state(self, path, extra: dict | None = None):
+        """Checkpoint everything that changes per frame (glassnav.state); returns the path."""
+        from glassnav.state import save_state
+
+        with self._lock:
+            return save_state(self, path, extra)
+
+    def load_state(self, path) -> dict:
+        """Continue from a checkpoint of a costmap with the same configuration; returns its ``extra``."""
+        from glassnav.state import load_state
+
+        with self._lock:
+            return load_state(self, path)
 
     def config_dict(self) -> dict:
         return dataclasses.asdict(self.config)

@@ -165,6 +165,27 @@ class OccupancyGrid:
         g = win.glass
         g[rows[sel], cols[sel]] = np.maximum(g[rows[sel], cols[sel]] - cfg.glass_release, 0.0)
 
+    # ---- checkpoints -----------------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """Every tile as arrays: ``keys`` (K, 2) tile (row, col), one (K, t, t) array per layer."""
+        keys = sorted(self._tiles)
+        t = self.config.tile_cells
+        out = {"keys": np.array(keys, np.int64).reshape(-1, 2)}
+        for name, dtype in LAYERS.items():
+            out[name] = np.stack([self._tiles[k][name] for k in keys]) if keys else np.zeros((0, t, t), dtype)
+        return out
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Replace the grid's tiles with those of :meth:`state`."""
+        t = self.config.tile_cells
+        keys = np.asarray(state["keys"], np.int64).reshape(-1, 2)
+        for name, dtype in LAYERS.items():
+            if state[name].shape != (len(keys), t, t) or state[name].dtype != dtype:
+                raise ValueError(f"grid layer {name}: expected {(len(keys), t, t)} {np.dtype(dtype)}, "
+                                 f"got {state[name].shape} {state[name].dtype}")
+        self._tiles = {(int(r), int(c)): {name: np.array(state[name][i]) for name in LAYERS}
+                       for i, (r, c) in enumerate(keys)}
+
     # ---- reading ---------------------------------------------------------------------------------
     @property
     def tile_count(self) -> int:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import csv
 import logging
 import os
-import signal
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -33,6 +32,7 @@ from glassnav.errors import GlassnavError
 from glassnav.exports import write_json
 from glassnav.sensors import radar_trusted
 from glassnav.session import SessionWriter
+from glassnav.signals import StopOnSignal
 
 log = logging.getLogger("glassnav")
 
@@ -92,20 +92,18 @@ def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, cam
     camera_from_radar = np.eye(4) if camera_from_radar is None else np.asarray(camera_from_radar, float)
     summary = RecordSummary(out=str(out), options={"max_frames": max_frames, "max_seconds": max_seconds,
                                                    "max_radar_age_ms": max_radar_age_ms})
-    stop = threading.Event()
-    handlers = _install_stop_handlers(stop)
     start = clock()
     reader = _LatestRadar(radar)
     try:
-        with SessionWriter(out, camera.camera_config, radar.radar_config, base_from_camera,
-                           camera_from_radar) as writer, open(out / "radar_flags.csv", "w", newline="") as flags_file:
+        with StopOnSignal() as stop, SessionWriter(out, camera.camera_config, radar.radar_config, base_from_camera,
+                                                   camera_from_radar) as writer, \
+                open(out / "radar_flags.csv", "w", newline="") as flags_file:
             flags = csv.writer(flags_file)
             flags.writerow(FLAG_COLUMNS)
             summary.stopped_by = _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock,
                                        max_frames, max_seconds, max_radar_age_ms * 1e6)
     finally:
         reader.stop()
-        _restore_handlers(handlers)
         summary.radar_frames = reader.count
         summary.wall_time_s = clock() - start
         write_json(out / "record.json", asdict(summary))
@@ -133,41 +131,12 @@ def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock
             continue
         trusted = radar_trusted(radar)
         summary.radar_untrusted += not trusted
-        # Signals are held off while one frame is written, so none is left half-done.
-        with _signals_deferred():
-            index = writer.count
-            writer.add(frame.rgb, frame.depth, np.asarray(radar.iq), None, stamp_ns=int(frame.stamp_ns))
-            flags.writerow([index, int(radar.stamp_ns), int(bool(getattr(radar, "data_saturated", False))),
-                            int(bool(getattr(radar, "frame_delayed", False))),
-                            int(bool(getattr(radar, "calibration_needed", False))),
-                            getattr(radar, "temperature", ""), int(trusted)])
-            flags_file.flush()
-            summary.frames += 1
-
-
-def _install_stop_handlers(stop: threading.Event):
-    if threading.current_thread() is not threading.main_thread():
-        return {}
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        old[sig] = signal.signal(sig, lambda *_: stop.set())
-    return old
-
-
-def _restore_handlers(old: dict) -> None:
-    for sig, handler in old.items():
-        signal.signal(sig, handler)
-
-
-class _signals_deferred:
-    """Block SIGINT/SIGTERM delivery for the duration (main thread, POSIX); a no-op elsewhere."""
-
-    def __enter__(self):
-        self._mask = None
-        if hasattr(signal, "pthread_sigmask") and threading.current_thread() is threading.main_thread():
-            self._mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._mask is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._mask)
+        # A signal only sets ``stop``: this frame is written whole before the loop looks again.
+        index = writer.count
+        writer.add(frame.rgb, frame.depth, np.asarray(radar.iq), None, stamp_ns=int(frame.stamp_ns))
+        flags.writerow([index, int(radar.stamp_ns), int(bool(getattr(radar, "data_saturated", False))),
+                        int(bool(getattr(radar, "frame_delayed", False))),
+                        int(bool(getattr(radar, "calibration_needed", False))),
+                        getattr(radar, "temperature", ""), int(trusted)])
+        flags_file.flush()
+        summary.frames += 1

@@ -8,6 +8,7 @@ actually used (``config.json``) and ``summary.json`` (frames, skipped frames and
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import logging
 import os
 import time
@@ -18,12 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from glassnav.config import GlassnavConfig
-from glassnav.errors import GlassnavError
+from glassnav.errors import CheckpointError, GlassnavError
 from glassnav.exports import write_json
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.readers import FrameFailure, open_recording
+from glassnav.signals import StopOnSignal
 
 log = logging.getLogger("glassnav")
+
+CHECKPOINT = "checkpoint.npz"
 
 
 @dataclass
@@ -41,6 +45,7 @@ class ReplaySummary:
     reader_stats: dict = field(default_factory=dict)  # reader-specific counts (unmatched messages, ...)
     wall_time_s: float = 0.0
     interrupted: bool = False
+    resumed_from: int = 0  # frames already done by the run this one resumed
     outputs: dict[str, str] = field(default_factory=dict)
 
     def to_dict(self) -> dict:
@@ -48,55 +53,98 @@ class ReplaySummary:
 
 
 def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: GlassnavConfig | None = None,
-           no_glass: bool = False, strict: bool = False, progress: bool = True, visualizer=None) -> ReplaySummary:
-    """Replay every frame of a session through :class:`GlassCostmap` and write the results.
+           no_glass: bool = False, strict: bool = False, progress: bool = True, visualizer=None,
+           checkpoint_every: int = 0, resume: bool = False) -> ReplaySummary:
+    """Replay every frame of a recording through :class:`GlassCostmap` and write the results.
 
     A frame that cannot be read or is rejected by ``update`` is skipped and counted (``strict``
-    re-raises instead). Ctrl-C stops early and still writes the map of the frames done so far.
-    ``visualizer`` (glassnav.viz) is handed to the costmap, which logs every frame to it with the
-    depth-only map of the same frames beside the glass-aware one.
+    re-raises instead). Ctrl-C (or SIGTERM) stops after the current frame and still writes the map of
+    the frames done so far. ``checkpoint_every`` N saves the costmap's state and the replay's progress
+    to ``OUT/checkpoint.npz`` every N frames (and when stopped early); ``resume`` continues from it,
+    giving the same map as an uninterrupted run. ``visualizer`` (glassnav.viz) is handed to the
+    costmap, which logs every frame to it with the depth-only map of the same frames beside it.
     """
     session = session_path if hasattr(session_path, "frames") else open_recording(session_path)
     config = session.apply_to(config or GlassnavConfig())
     if no_glass:
         config = dataclasses.replace(config, glass=False)
     costmap = GlassCostmap(config, visualizer=visualizer)
+    out = Path(out_dir)
+    checkpoint = out / CHECKPOINT
     summary = ReplaySummary(session=str(session.path), reader=session.kind, segmenter=costmap.segmenter_source,
                             frames=len(session))
-    timings: dict[str, list[float]] = {}
-    statuses: Counter = Counter()
+    progress_state = {"consumed": 0, "timings": {}, "statuses": {}, "integrated": 0, "skipped": []}
+    if resume:
+        if not checkpoint.is_file():
+            raise CheckpointError(f"{checkpoint}: no checkpoint to resume from (replay with --checkpoint-every N)")
+        progress_state = costmap.load_state(checkpoint)["replay"]
+        summary.integrated, summary.skipped = progress_state["integrated"], progress_state["skipped"]
+        summary.resumed_from = progress_state["consumed"]
+    timings: dict[str, list[float]] = progress_state["timings"]
+    statuses: Counter = Counter(progress_state["statuses"])
+    consumed = progress_state["consumed"]
+
+    def save_checkpoint() -> None:
+        costmap.save_state(checkpoint, {"replay": {"consumed": consumed, "timings": timings, "statuses": dict(statuses),
+                                                   "integrated": summary.integrated, "skipped": summary.skipped}})
+
+    out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     bar = _progress(len(session), progress)
-    try:
-        for frame in session.frames():
-            try:
-                if isinstance(frame, FrameFailure):
-                    where = {"index": frame.index, **frame.where}
-                    raise frame.error
-                where = {"index": frame.index, **frame.where}
-                result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns)
-            except GlassnavError as exc:
-                if strict:
-                    raise
-                summary.skipped.append({**where, "reason": str(exc)})
-                log.warning("skipped frame %d: %s", where["index"], exc)
-            else:
-                summary.integrated += 1
-                statuses[result.status] += 1
-                for stage, ms in result.timings_ms.items():
-                    timings.setdefault(stage, []).append(ms)
-            bar.update(1)
-    except KeyboardInterrupt:
-        summary.interrupted = True
-        log.warning("interrupted: writing the map of the %d frames done", summary.integrated)
-    finally:
-        bar.close()
+    bar.update(consumed)
+    with StopOnSignal() as stop:
+        try:
+            for frame in _frames_from(session, consumed):
+                _apply(costmap, frame, strict, summary, statuses, timings)
+                consumed += 1
+                bar.update(1)
+                if checkpoint_every and consumed % checkpoint_every == 0:
+                    save_checkpoint()
+                if stop.is_set():
+                    summary.interrupted = True
+                    log.warning("%s: writing the map of the %d frames done", stop.signal, summary.integrated)
+                    break
+        except KeyboardInterrupt:  # a second Ctrl-C, or one outside the main thread's handler
+            summary.interrupted = True
+            log.warning("interrupted: writing the map of the %d frames done", summary.integrated)
+        finally:
+            bar.close()
+        if checkpoint_every and summary.interrupted:
+            save_checkpoint()
     summary.wall_time_s = time.perf_counter() - start
     summary.statuses = dict(statuses)
     summary.reader_stats = session.stats()
     summary.timing_ms = {k: _stats(v) for k, v in timings.items()}
-    write_outputs(costmap, Path(out_dir), summary)
+    write_outputs(costmap, out, summary)
     return summary
+
+
+def _frames_from(session, start: int):
+    """The reader's frames from the ``start``-th on."""
+    try:
+        return session.frames(start=start)
+    except TypeError:  # a reader without random access: read past the first ones
+        return itertools.islice(session.frames(), start, None)
+
+
+def _apply(costmap: GlassCostmap, frame, strict: bool, summary: ReplaySummary, statuses: Counter,
+           timings: dict[str, list[float]]) -> None:
+    """Integrate one frame, or count it as skipped (``strict``: re-raise)."""
+    try:
+        where = {"index": frame.index, **frame.where}
+        if isinstance(frame, FrameFailure):
+            raise frame.error
+        result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns)
+    except GlassnavError as exc:
+        if strict:
+            raise
+        summary.skipped.append({**where, "reason": str(exc)})
+        log.warning("skipped frame %d: %s", where["index"], exc)
+        return
+    summary.integrated += 1
+    statuses[result.status] += 1
+    for stage, ms in result.timings_ms.items():
+        timings.setdefault(stage, []).append(round(ms, 4))
 
 
 def write_outputs(costmap: GlassCostmap, out_dir: Path, summary: ReplaySummary) -> None:

@@ -80,11 +80,12 @@ class Session:
     def path(self) -> Path:
         return self.root
 
-    def frames(self):
-        """Every frame in order; a frame whose files cannot be read comes as a FrameFailure."""
+    def frames(self, start: int = 0):
+        """Every frame in order from the ``start``-th; one whose files cannot be read comes as a
+        FrameFailure."""
         from glassnav.readers import FrameFailure
 
-        for i, rec in enumerate(self.records):
+        for i, rec in enumerate(self.records[start:], start):
             try:
                 yield self[i]
             except GlassnavError as exc:

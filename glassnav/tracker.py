@@ -12,7 +12,6 @@ t(theta) = (-sin theta, cos theta), extent s in [s0, s1] along t and z in [z0, z
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -222,7 +221,25 @@ class GlassPlaneTracker:
         self.config = config or TrackerConfig()
         self.tracks: list[Track] = []
         self.removed: list[Track] = []  # tracks deleted or released by the last update
-        self._ids = itertools.count()
+        self._next_id = 0
+
+    def state(self) -> dict:
+        """The live tracks as plain data (JSON-able) for a checkpoint."""
+        return {"next_id": self._next_id,
+                "tracks": [{"id": t.id, "x": t.kf.x[:, 0].tolist(), "P": t.kf.P.tolist(), "extent": t.extent.tolist(),
+                            "status": t.status, "hits": t.hits, "misses": t.misses, "radar_past": t.radar_past,
+                            "radar_hits": t.radar_hits} for t in self.tracks]}
+
+    def restore(self, state: dict) -> None:
+        """Replace the tracks with those of :meth:`state`."""
+        tracks = []
+        for t in state["tracks"]:
+            kf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
+            kf.x = np.array(t["x"], np.float64).reshape(2, 1)
+            kf.P = np.array(t["P"], np.float64).reshape(2, 2)
+            tracks.append(Track(int(t["id"]), kf, np.array(t["extent"], np.float64), t["status"], int(t["hits"]),
+                                int(t["misses"]), int(t["radar_past"]), int(t["radar_hits"])))
+        self.tracks, self.removed, self._next_id = tracks, [], int(state["next_id"])
 
     def confirmed(self) -> list[Track]:
         return [t for t in self.tracks if t.status == "confirmed"]
@@ -318,7 +335,8 @@ class GlassPlaneTracker:
         kf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
         kf.x = m.z[:, None].astype(np.float64)
         kf.P = np.array(m.covariance, np.float64)
-        return Track(next(self._ids), kf, np.array([m.s0_m, m.s1_m, m.z0_m, m.z1_m]))
+        self._next_id += 1
+        return Track(self._next_id - 1, kf, np.array([m.s0_m, m.s1_m, m.z0_m, m.z1_m]))
 
     def _visible_fraction(self, tr: Track, view: View) -> float:
         """Fraction of the pane's length inside the camera's horizontal fov and range."""

@@ -166,6 +166,26 @@ class VoxelMap:
             self._slots[key] = slot
         return slot
 
+    # ---- checkpoints -----------------------------------------------------------------------------
+    def state(self) -> dict[str, np.ndarray]:
+        """The allocated blocks as arrays: ``keys`` (n, 3) block index, one (n, b^3) array per layer."""
+        n = self.block_count
+        return {"keys": self._keys[:n].copy(), "log_odds": self._log_odds[:n].copy(),
+                "glass": self._glass[:n].copy(), "observed": self._observed[:n].copy()}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        """Replace the map's blocks with those of :meth:`state`."""
+        keys = np.asarray(state["keys"], np.int64).reshape(-1, 3)
+        b3 = self.config.block_voxels ** 3
+        for name, dtype in (("log_odds", np.float32), ("glass", np.float32), ("observed", bool)):
+            if state[name].shape != (len(keys), b3) or state[name].dtype != dtype:
+                raise ValueError(f"voxel layer {name}: expected {(len(keys), b3)} {np.dtype(dtype)}, "
+                                 f"got {state[name].shape} {state[name].dtype}")
+        self._keys = keys.copy()
+        self._log_odds, self._glass = np.array(state["log_odds"]), np.array(state["glass"])
+        self._observed = np.array(state["observed"])
+        self._slots = {tuple(int(v) for v in k): i for i, k in enumerate(keys)}
+
     # ---- reading ---------------------------------------------------------------------------------
     @property
     def block_count(self) -> int:
