@@ -221,7 +221,7 @@ def bench_tracking(frames: int = 12, repeats: int = 10, size: tuple[int, int] = 
         coarse = dataclasses.replace(config, maps="both", grid=dataclasses.replace(config.grid, resolution_m=0.10))
         laps = _stage_medians(GlassCostmap(coarse), data, repeats)
         out["grid_010_ms"], out["scan_ms"], out["voxels_010_ms"] = laps["grid"], laps["scan"], laps["voxels"]
-        out["voxel_stride"] = coarse.voxel.pixel_stride
+        out["voxel_stride"] = coarse.voxel.stride_for(coarse.camera.fx)
         for name in builtin_names():
             scene = builtin(name)
             folder = simulate_session(scene, Path(tmp) / name, size=size)
@@ -349,6 +349,10 @@ def run(out: str | None, frames: int, repeats: int, what: str = "all", scenes: l
         texts.append(markdown(bench_core(frames=frames, repeats=repeats), command))
     if what in ("all", "model"):
         texts.append(model_markdown(bench_model(frames=frames, repeats=repeats), command))
+    if what in ("all", "scale"):
+        from glassnav.scale import bench_scale, scale_markdown
+
+        texts.append(scale_markdown(bench_scale(), command, machine(), datetime.date.today().isoformat()))
     if what in ("all", "tracking"):
         texts.append(tracking_markdown(bench_tracking(frames=frames, repeats=repeats), command))
     if what in ("all", "render"):

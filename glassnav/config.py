@@ -284,20 +284,29 @@ class VoxelConfig:
     glass_release: float = 0.6  # removed per call of ``release``
     max_range_m: float = 5.0  # rays are truncated here; points past it mark nothing
     max_rays: int = 50_000  # rays cast per frame after endpoint-voxel deduplication
-    pixel_stride: int = 4  # GlassCostmap inserts every Nth depth pixel in rows and columns
+    # GlassCostmap inserts every Nth depth pixel in rows and columns; 0: the largest N whose pixel
+    # spacing at max_range_m is still one voxel (fx * resolution_m / max_range_m), so no voxel facing
+    # the camera within range goes without a point.
+    pixel_stride: int = 0
 
     @property
     def occupied_logodds(self) -> float:
         p = self.occupied_thresh
         return math.log(p / (1.0 - p))
 
+    def stride_for(self, fx: float) -> int:
+        """The depth pixel stride used with a camera of focal length ``fx`` (pixels)."""
+        return self.pixel_stride or max(1, int(fx * self.resolution_m / self.max_range_m))
+
     def validate(self) -> None:
         for name in ("resolution_m", "block_voxels", "hit", "clamp_max", "glass_hit", "glass_clamp_max",
-                     "glass_release", "max_range_m", "max_rays", "pixel_stride"):
+                     "glass_release", "max_range_m", "max_rays"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"voxel.{name} must be positive, got {getattr(self, name)!r}")
         if not (self.miss < 0 and self.clamp_min < 0):
             raise ConfigError("voxel.miss and voxel.clamp_min must be negative")
+        if not (isinstance(self.pixel_stride, int) and self.pixel_stride >= 0):
+            raise ConfigError(f"voxel.pixel_stride must be an integer >= 0 (0: automatic), got {self.pixel_stride!r}")
         if not 0.5 < self.occupied_thresh < 1.0:
             raise ConfigError(f"voxel.occupied_thresh must be in (0.5, 1), got {self.occupied_thresh}")
         side = 2 * math.ceil(self.max_range_m / self.resolution_m) + 2 + 2 * self.block_voxels

@@ -239,8 +239,9 @@ class GlassCostmap:
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
 
     def _depth_points(self, depth_m: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
-        """Every ``voxel.pixel_stride``-th valid depth pixel as a world point (N, 3), metres."""
-        cam, s = self.config.camera, self.config.voxel.pixel_stride
+        """Every ``voxel.stride_for(fx)``-th valid depth pixel as a world point (N, 3), metres."""
+        cam = self.config.camera
+        s = self.config.voxel.stride_for(cam.fx)
         z = depth_m[::s, ::s]
         v, u = np.nonzero((z >= cam.min_depth_m) & (z <= cam.max_depth_m))
         zz = z[v, u].astype(np.float64)
