@@ -424,7 +424,8 @@ def test_nearest_picks_within_tolerance():
 
 
 # ---- end to end: a simulated session through a bag -------------------------------------------------
-def test_a_bag_of_a_simulated_session_replays_to_the_same_map(tmp_path):
+@pytest.mark.parametrize("plugin", ["sqlite3", "mcap"])
+def test_a_bag_of_a_simulated_session_replays_to_the_same_map(tmp_path, plugin):
     from glassnav.replay import replay
     from glassnav.sim.simulate import simulate_session
     from tests.conftest import pane_scene
@@ -455,17 +456,21 @@ def test_a_bag_of_a_simulated_session_replays_to_the_same_map(tmp_path):
         bag.add(TOPICS.radar, cloud_msg(frame.stamp_ns, distances_m, frame.radar))
         pose = (float(row[k]) for k in ("x", "y", "z", "qx", "qy", "qz", "qw"))  # as frames.csv holds it
         bag.add(TOPICS.odom, odom_msg(frame.stamp_ns, *pose))
-    path = bag.write(tmp_path / "bag", "mcap")
+    path = bag.write(tmp_path / "bag", plugin)
     # tf_static carries the extrinsics as quaternions; they come back to rounding...
     from_tf = open_rosbag(path)
     np.testing.assert_allclose(from_tf.base_from_camera, session.base_from_camera, atol=1e-12)
     np.testing.assert_allclose(from_tf.camera_from_radar, session.camera_from_radar, atol=1e-12)
     # ...and the calibration file (here the session's own header) carries them exactly.
-    rec = open_recording(path, calibration=session_dir / "session.json")
-    assert len(rec) == len(session)
-    bag_summary = replay(rec, tmp_path / "from_bag", progress=False)
+    assert len(open_recording(path, calibration=session_dir / "session.json")) == len(session)
+    from glassnav.cli import main
+
+    assert main(["-q", "replay", str(path), "--out", str(tmp_path / "from_bag"), "--calibration",
+                 str(session_dir / "session.json"), "--no-progress"]) == 0
+    bag_summary = json.loads((tmp_path / "from_bag" / "summary.json").read_text())
     session_summary = replay(session_dir, tmp_path / "from_session", progress=False)
-    assert bag_summary.integrated == session_summary.integrated == len(session)
+    assert bag_summary["reader"] == "rosbag"
+    assert bag_summary["integrated"] == session_summary.integrated == len(session)
     with np.load(tmp_path / "from_bag" / "map.npz") as a, np.load(tmp_path / "from_session" / "map.npz") as b:
         for key in ("log_odds", "glass", "observed", "origin_xy_m"):
             assert np.array_equal(a[key], b[key]), key
