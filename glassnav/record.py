@@ -1,7 +1,10 @@
 """``glassnav record OUT/``: live camera + radar into a session v1 folder (docs/session-format.md).
 
-The camera drives the loop: each colour + depth frame is paired with the newest radar frame no older
-than ``max_radar_age_ms`` (the radar runs in its own thread at its own rate) and written at once.
+The camera drives the loop: each colour + depth frame is paired with the newest radar frame that
+arrived no more than ``max_radar_age_ms`` before it (the radar runs in its own thread at its own
+rate; arrival is the host clock, ``time.time_ns``, the clock XM125Radar stamps with, so a camera on
+its own hardware clock or played back from a file pairs just as well) and written at once with the
+camera's stamp.
 Every frame is complete on disk (images, radar array) before its row reaches frames.csv, so an
 interrupted recording lists only complete frames. Ctrl-C (SIGINT) or SIGTERM stop the loop between
 frames; the folder is then closed cleanly. Radar flags go to ``radar_flags.csv`` beside frames.csv
@@ -11,7 +14,8 @@ Sources are duck-typed, so tests and other sensors can stand in:
 
 * camera: ``camera_config`` (CameraConfig), ``read()`` -> object with ``stamp_ns``, ``rgb`` uint8
   (H, W, 3) RGB, ``depth`` uint16 (H, W) aligned to rgb; None when a recording ends; ``close()``.
-* radar: ``radar_config`` (RadarConfig), ``read()`` -> object with ``stamp_ns``, ``iq`` complex
+* radar: ``radar_config`` (RadarConfig), ``read()`` -> object with ``stamp_ns`` (host time of
+  arrival, ``time.time_ns``), ``iq`` complex
   (sweeps, points), and optionally ``data_saturated``, ``frame_delayed``, ``calibration_needed``,
   ``temperature``; ``close()``.
 """
@@ -83,7 +87,7 @@ class _LatestRadar:
 
 def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, camera_from_radar=None,
            max_frames: int | None = None, max_seconds: float | None = None, max_radar_age_ms: float = 100.0,
-           clock=time.monotonic) -> RecordSummary:
+           clock=time.monotonic, now_ns=time.time_ns) -> RecordSummary:
     """Record until ``max_frames``, ``max_seconds``, the end of the camera's input, or SIGINT/SIGTERM."""
     out = Path(out_dir)
     if (out / "frames.csv").exists():
@@ -101,7 +105,7 @@ def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, cam
             flags = csv.writer(flags_file)
             flags.writerow(FLAG_COLUMNS)
             summary.stopped_by = _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock,
-                                       max_frames, max_seconds, max_radar_age_ms * 1e6)
+                                       now_ns, max_frames, max_seconds, max_radar_age_ms * 1e6)
     finally:
         reader.stop()
         summary.radar_frames = reader.count
@@ -110,7 +114,7 @@ def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, cam
     return summary
 
 
-def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock, max_frames, max_seconds,
+def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock, now_ns, max_frames, max_seconds,
           max_age_ns) -> str:
     while True:
         if stop.is_set():
@@ -122,11 +126,12 @@ def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock
         if reader.error is not None:
             raise GlassnavError(f"radar stopped: {reader.error}") from reader.error
         frame = camera.read()
+        arrived_ns = now_ns()
         if frame is None:
             return "end of input"
         summary.camera_frames += 1
         radar = reader.latest()
-        if radar is None or abs(int(frame.stamp_ns) - int(radar.stamp_ns)) > max_age_ns:
+        if radar is None or abs(arrived_ns - int(radar.stamp_ns)) > max_age_ns:
             summary.no_radar += 1
             continue
         trusted = radar_trusted(radar)

@@ -37,7 +37,7 @@ class FakeCamera:
 
 
 class FakeRadar:
-    """Frames stamped 'now' on the camera's clock (the latest camera stamp); every third saturated."""
+    """Frames stamped with the host time of arrival, as XM125Radar does; every third saturated."""
 
     def __init__(self, camera):
         self.radar_config, self.camera, self.n = RadarConfig(), camera, 0
@@ -48,7 +48,7 @@ class FakeRadar:
         time.sleep(0.002)
         self.n += 1
         iq = np.full((3, self.radar_config.num_points), self.n, np.complex64)
-        return SimpleNamespace(stamp_ns=max(self.camera.n - 1, 0) * 33_000_000, iq=iq,
+        return SimpleNamespace(stamp_ns=time.time_ns(), iq=iq,
                                data_saturated=self.n % 3 == 0, frame_delayed=False, calibration_needed=False,
                                temperature=25)
 
@@ -140,3 +140,28 @@ def test_max_frames(tmp_path):
     camera.on_frame = _wait_for_radar(camera)
     summary = record(tmp_path / "rec", camera, FakeRadar(camera), max_frames=3, max_radar_age_ms=1000)
     assert summary.frames == 3 and summary.stopped_by == "frames"
+
+
+def test_glassnav_record_from_a_realsense_recording_and_the_mock_xm125(tmp_path, capsys):
+    """The real clients end to end: the SDK's software-device recording played back as the camera, the
+    acconeer-exptool mock as the radar, through `glassnav record`."""
+    pytest.importorskip("pyrealsense2", reason="needs the realsense extra")
+    pytest.importorskip("acconeer.exptool", reason="needs the xm125 extra")
+    from glassnav.cli import main
+    from tests.test_realsense import colour_pattern, depth_pattern
+    from tests.test_realsense import record as record_db3
+
+    db3 = record_db3(tmp_path / "cam.db3", [colour_pattern(k) for k in range(6)], [depth_pattern(k) for k in range(6)])
+    out = tmp_path / "rec"
+    # The mock radar runs at 20 Hz while playback is as fast as it can read: allow a generous age.
+    assert main(["record", str(out), "--radar-mock", "--camera-playback", str(db3), "--size", "32x24",
+                 "--max-radar-age-ms", "2000"]) == 0
+    session = Session.open(out)
+    summary = json.loads((out / "record.json").read_text())
+    assert summary["stopped_by"] == "end of input" and summary["camera_frames"] == 6
+    assert len(session) == summary["frames"] >= 1
+    frame = session[0]
+    assert frame.rgb.shape == (24, 32, 3) and frame.radar.shape == (3, 200)
+    assert session.radar.start_point == 120 and session.radar.step_length == 24  # the paper's configuration
+    assert session.camera.width == 32 and session.camera.fx == 30.0  # from the recording
+    assert "frames written" in capsys.readouterr().out
