@@ -140,6 +140,14 @@ class PriorConfig:
             raise ConfigError("prior.tau_m must be >= 0 and prior.kernel_px >= 1")
 
 
+#: The segmenter's probability threshold in the nav loop. A glass pixel missed costs more there than a
+#: false one (the camera then clears the cell; a false pixel still needs the radar's range and depth that
+#: sees past it), so it maximises F2 (recall weighted 4:1) on the validation split rather than IoU:
+#: `glassnav evaluate /work/data/sim_v1 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
+#: with the shipped weights gave F2 0.826, 0.841, 0.848, 0.849, 0.845, 0.824 (2026-12-13, docs/model.md).
+MASK_THRESHOLD = 0.35
+
+
 @dataclass
 class ModelConfig:
     """The glass segmentation model. ``path``: a weights file; ``'default'``: the shipped
@@ -152,7 +160,7 @@ class ModelConfig:
     path: str = "none"
     backend: str = "torch"  # "torch" or "onnx" (needs `glassnav export-onnx MODEL` once)
     threads: int = 2
-    threshold: float = 0.5
+    threshold: float = MASK_THRESHOLD  # on the glass probability
 
     def validate(self) -> None:
         if self.backend not in ("torch", "onnx"):
@@ -200,6 +208,9 @@ class GridConfig:
     max_height_m: float = 1.80
     raytrace_max_range_m: float = 5.0
     obstacle_max_range_m: float = 4.5
+    # A frame that would stretch the dense map past this many cells is refused (a pose glitch far away
+    # would otherwise need gigabytes at the next snapshot); 1e8 cells is 500 m x 500 m at 0.05 m.
+    max_map_cells: int = 100_000_000
     depth_stride: int = 2  # image rows/columns sampled when collapsing depth to a scan
     glass_hit: float = 0.85
     glass_clamp_max: float = 3.5
@@ -211,7 +222,7 @@ class GridConfig:
 
     def validate(self) -> None:
         _positive(self, "resolution_m", "tile_cells", "hit", "clamp_max", "raytrace_max_range_m",
-                  "depth_stride", "glass_hit", "glass_release")
+                  "depth_stride", "glass_hit", "glass_release", "max_map_cells")
         if not (self.miss < 0 and self.clamp_min < 0):
             raise ConfigError("grid.miss and grid.clamp_min must be negative")
         if not 0.0 < self.free_thresh < 0.5 < self.occupied_thresh < 1.0:

@@ -196,6 +196,33 @@ def project_voxels(occupied_xyz: np.ndarray, free_xyz: np.ndarray, grid: GridCon
                    glass_threshold=grid.glass_threshold)
 
 
+class _MaskCache:
+    """Runs the segmenter on the first pass over the frames and replays its masks, in order, on later
+    passes (the model with and without the tracker see the same frames); later passes are charged the
+    first pass's network time."""
+
+    def __init__(self, segmenter):
+        self.segmenter, self.masks, self.i, self.segment_ms = segmenter, [], 0, None
+
+    def __call__(self, rgb, prior):
+        if self.i < len(self.masks) and self.segment_ms is not None:
+            mask = self.masks[self.i]
+        else:
+            mask = self.segmenter(rgb, prior)
+            self.masks.append(mask)
+        self.i += 1
+        return mask
+
+    def with_network_time(self, timing: dict) -> dict:
+        if self.segment_ms is None:  # the first pass: remember what the network cost
+            self.segment_ms = timing["segment"]
+        else:
+            timing = {**timing, "total": timing["total"] - timing["segment"] + self.segment_ms,
+                      "segment": self.segment_ms}
+        self.i = 0
+        return timing
+
+
 def method_config(method: str, base: GlassnavConfig) -> GlassnavConfig:
     return dataclasses.replace(base, glass=method != "depth_only", tracking=method.endswith("_tracker"))
 
@@ -221,6 +248,7 @@ def evaluate_scene(scene, size: tuple[int, int] = (320, 240), lightings: tuple[s
             truth = ground_truth_map(scene, config.grid)
             cams = [f.world_from_base @ rig.base_from_camera for f in frames]
             visible = visible_cells(truth, cams, config.camera, config.grid.obstacle_max_range_m)
+        masks = _MaskCache(segmenter) if segmenter is not None else None
         for method in methods:
             if method in LIGHTING_FREE and k > 0:
                 continue
@@ -229,8 +257,10 @@ def evaluate_scene(scene, size: tuple[int, int] = (320, 240), lightings: tuple[s
             if method == "octomap":
                 grid, timing = run_octomap(frames, config)
             else:
-                seg = segmenter if method.startswith("model") else None
+                seg = masks if method.startswith("model") else None
                 grid, timing = run_glassnav(frames, method_config(method, config), seg)
+                if seg is not None:
+                    timing = masks.with_network_time(timing)
             row = {"scene": scene.name, "lighting": lighting if method not in LIGHTING_FREE else "any",
                    "method": method, "frames": len(frames), **map_metrics(truth, grid, visible), "timing_ms": timing}
             if keep_maps:

@@ -9,6 +9,10 @@ import numpy as np
 from glassnav.errors import InputError
 
 RIGID_TOL = 1e-4
+#: A pose farther than this from the world origin is taken as corrupt (an uninitialised or overflowed
+#: odometry value), not a place: no map glassnav keeps spans 1000 km, and the grid's int64 cell
+#: indices overflow near 1e17 m.
+MAX_TRANSLATION_M = 1e6
 
 
 def check_rigid(matrix: np.ndarray, name: str, error: type[Exception] = InputError) -> np.ndarray:
@@ -76,18 +80,28 @@ def pose_matrix(x: float, y: float, z: float, qx: float, qy: float, qz: float, q
 
 
 def as_world_from_base(pose: object, name: str = "pose") -> np.ndarray:
-    """Accept a 4x4 rigid matrix or a planar (x, y, yaw) and return a float64 4x4 world_from_base."""
+    """Accept a 4x4 rigid matrix or a planar (x, y, yaw) of real numbers and return a float64 4x4
+    world_from_base whose position lies within MAX_TRANSLATION_M of the origin."""
     try:
-        arr = np.asarray(pose, dtype=np.float64)
+        arr = np.asarray(pose)
     except (TypeError, ValueError):
         raise InputError(f"{name}: expected a 4x4 matrix or (x, y, yaw), got {type(pose).__name__}") from None
+    if arr.dtype.kind not in "iuf":  # complex would lose its imaginary part, bool and text are not poses
+        raise InputError(f"{name}: expected a 4x4 matrix or (x, y, yaw) of real numbers, got "
+                         f"{type(pose).__name__} of dtype {arr.dtype}")
+    arr = arr.astype(np.float64)
     if arr.shape == (3,):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{name}: (x, y, yaw) contains NaN or inf")
-        return from_xy_yaw(*arr)
-    if arr.shape == (4, 4):
-        return check_rigid(arr, name)
-    raise InputError(f"{name}: expected a 4x4 matrix or (x, y, yaw), got shape {arr.shape}")
+        m = from_xy_yaw(*arr)
+    elif arr.shape == (4, 4):
+        m = check_rigid(arr, name)
+    else:
+        raise InputError(f"{name}: expected a 4x4 matrix or (x, y, yaw), got shape {arr.shape}")
+    if np.abs(m[:3, 3]).max() > MAX_TRANSLATION_M:
+        raise InputError(f"{name}: position {m[:3, 3].tolist()} m; expected within {MAX_TRANSLATION_M:g} m of "
+                         "the world origin (a corrupt pose?)")
+    return m
 
 
 def transform_points(target_from_source: np.ndarray, points: np.ndarray) -> np.ndarray:

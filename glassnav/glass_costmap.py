@@ -19,7 +19,7 @@ import numpy as np
 from glassnav import radar as radar_stage
 from glassnav.config import GlassnavConfig
 from glassnav.costmap import costmap_from_grid
-from glassnav.errors import ConfigError, ModelError
+from glassnav.errors import ConfigError, InputError, ModelError
 from glassnav.geometry import as_world_from_base, segment_points, transform_points
 from glassnav.glass_points import Plane, glass_points
 from glassnav.grid import OccupancyGrid, RadarBeam
@@ -150,6 +150,7 @@ class GlassCostmap:
             normal_xy = (world_from_camera[:3, :3] @ glass.plane.normal)[:2]
             normal_xy = normal_xy if np.hypot(*normal_xy) > 0.5 else None  # a pane far from vertical
         scan = self._scan.extract(depth_m, world_from_camera)
+        self._check_extent(scan, points_world, world_from_base)
         clock.lap("scan")
         # Everything that changes the costmap's state happens under the lock, so that a planner thread
         # reading a snapshot (grid_map, occupancy, costmap, export) sees whole frames only.
@@ -237,6 +238,17 @@ class GlassCostmap:
                   for t in self.tracker.removed if t.status == "released" for shift in (-1.0, 0.0, 1.0)]
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
+
+    def _check_extent(self, scan, points_world: np.ndarray, world_from_base: np.ndarray) -> None:
+        """Refuse a frame that would stretch the 2D map past ``grid.max_map_cells`` (a pose glitch)."""
+        if self.grid is None:
+            return
+        xy = np.concatenate([scan.sensor_xy_m[None], scan.end_xy_m, points_world[:, :2]])
+        rows, cols = self.grid.map_shape_with(xy)
+        if rows * cols > self.config.grid.max_map_cells:
+            raise InputError(f"pose: {world_from_base[:2, 3].round(2).tolist()} m would stretch the map to "
+                             f"{rows} x {cols} cells, over grid.max_map_cells = {self.config.grid.max_map_cells}; "
+                             "a pose far from the mapped area (glitch?) is refused")
 
     def _depth_points(self, depth_m: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
         """Every ``voxel.stride_for(fx)``-th valid depth pixel as a world point (N, 3), metres."""

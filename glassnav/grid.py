@@ -123,6 +123,9 @@ class OccupancyGrid:
         start = scan.sensor_xy_m / res
         cols = np.floor(np.float32(start[0] - win.c0) + unit[:, :1] * t).astype(np.int64)
         rows = np.floor(np.float32(start[1] - win.r0) + unit[:, 1:] * t).astype(np.int64)
+        # float32 can round a sensor a hair inside the window's edge onto the cell past it.
+        np.clip(cols, 0, win.shape[1] - 1, out=cols)
+        np.clip(rows, 0, win.shape[0] - 1, out=rows)
         free.ravel()[rows.ravel() * win.shape[1] + cols.ravel()] = True
         ends = win.index(scan.end_xy_m[scan.hit])
         hit[ends[:, 0], ends[:, 1]] = True
@@ -164,6 +167,17 @@ class OccupancyGrid:
         sel[np.flatnonzero(sel)[~on_glass]] = False
         g = win.glass
         g[rows[sel], cols[sel]] = np.maximum(g[rows[sel], cols[sel]] - cfg.glass_release, 0.0)
+
+    def map_shape_with(self, xy_m: np.ndarray) -> tuple[int, int]:
+        """(rows, cols) of the dense map (``to_map``) once the tiles holding ``xy_m`` (N, 2) are added."""
+        t, res = self.config.tile_cells, self.config.resolution_m
+        keys = np.floor(np.asarray(xy_m, np.float64).reshape(-1, 2) / (res * t)).astype(np.int64)[:, ::-1]
+        if self._tiles:
+            keys = np.concatenate([keys, np.array(list(self._tiles), np.int64)])
+        if not len(keys):
+            return (0, 0)
+        span = keys.max(axis=0) - keys.min(axis=0) + 1
+        return int(span[0] * t), int(span[1] * t)
 
     # ---- checkpoints -----------------------------------------------------------------------------
     def state(self) -> dict[str, np.ndarray]:

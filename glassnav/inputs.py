@@ -36,8 +36,8 @@ def depth_to_metres(depth: object, camera: CameraConfig) -> tuple[np.ndarray, in
     """Depth along camera z -> float32 (H, W) metres with 0 = no depth, and the count of non-finite pixels.
 
     uint16 is in sensor units of ``camera.depth_scale_m``, 0 = no depth. float32/float64 is metres;
-    NaN and +-inf mean no return (ROS REP 117/118 depth images) and are counted, not rejected.
-    Negative depth is an error.
+    NaN and +-inf mean no return (ROS REP 117/118 depth images) and are counted, not rejected, as is
+    float64 depth beyond float32's range (it becomes inf). Negative depth is an error.
     """
     depth = _array(depth, "depth")
     if depth.ndim != 2:
@@ -47,7 +47,8 @@ def depth_to_metres(depth: object, camera: CameraConfig) -> tuple[np.ndarray, in
         return depth.astype(np.float32) * np.float32(camera.depth_scale_m), 0
     if depth.dtype not in (np.float32, np.float64):
         raise InputError(f"depth: expected uint16 sensor units or float32/float64 metres, got dtype {depth.dtype}")
-    metres = depth.astype(np.float32)
+    with np.errstate(over="ignore"):  # > 3.4e38 m becomes inf: no return, counted below
+        metres = depth.astype(np.float32)
     finite = np.isfinite(metres)
     nonfinite = int(metres.size - np.count_nonzero(finite))
     if nonfinite:

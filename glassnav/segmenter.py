@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from glassnav.config import MASK_THRESHOLD
 from glassnav.errors import InputError, MissingExtraError, ModelError
 
 #: Where shipped weights live: the repository's models/ folder (or $GLASSNAV_MODELS).
@@ -50,7 +51,7 @@ def network_size(height: int, width: int, input_hw: tuple[int, int]) -> tuple[in
 class SegmenterConfig:
     backend: str = "torch"  # "torch" or "onnx"
     threads: int = 2
-    threshold: float = 0.5
+    threshold: float = MASK_THRESHOLD
 
 
 class Segmenter:

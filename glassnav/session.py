@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import logging
 import math
 import os
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +40,14 @@ RADAR_FIELDS = ("start_point", "num_points", "step_length", "base_step_length_m"
                 "sweeps_per_frame", "hwaas", "receiver_gain", "prf_hz", "beamwidth_deg")
 RADAR_REQUIRED = ("start_point", "num_points", "step_length", "base_step_length_m")
 MAX_JSON_BYTES = 1 << 20
+# Limits on what is read from disk, checked before anything is decoded: a PNG's header must say at
+# most MAX_IMAGE_SIDE pixels a side (a small file can inflate to gigabytes), a .npy's header at most
+# MAX_NPY_BYTES of data. An A121 frame holds at most 65535 values (1 MiB as complex128).
+MAX_IMAGE_SIDE = 8192
+MAX_PNG_BYTES = 1 << 28
+MAX_NPY_BYTES = 1 << 24
+MAX_RADAR_POINTS = 65535
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 @dataclass(frozen=True)
@@ -81,15 +91,28 @@ class Session:
         return self.root
 
     def frames(self, start: int = 0):
-        """Every frame in order from the ``start``-th; one whose files cannot be read comes as a
-        FrameFailure."""
+        """Every frame in order from the ``start``-th; one whose files cannot be read, or whose stamp
+        is not after every earlier row's (a row out of time order or repeated), comes as a FrameFailure."""
         from glassnav.readers import FrameFailure
 
-        for i, rec in enumerate(self.records[start:], start):
-            try:
-                yield self[i]
-            except GlassnavError as exc:
-                yield FrameFailure(rec.index, exc, {"line": rec.line})
+        last_ns = None
+        for i, rec in enumerate(self.records):
+            late = last_ns is not None and rec.stamp_ns <= last_ns
+            if not late:
+                last_ns = rec.stamp_ns
+            if i < start:
+                continue
+            if late:
+                frame = FrameFailure(rec.index, SessionError(
+                    f"stamp {rec.stamp_ns} ns is not after an earlier frame's {last_ns} ns; expected frames in "
+                    "time order, each stamp once", path=str(self.root / "frames.csv"), line=rec.line,
+                    field="stamp_ns"), {"line": rec.line})
+            else:
+                try:
+                    frame = self[i]
+                except GlassnavError as exc:
+                    frame = FrameFailure(rec.index, exc, {"line": rec.line})
+            yield frame
 
     def stats(self) -> dict:
         return {}
@@ -101,6 +124,8 @@ class Session:
             root = root.parent
         header = _read_header(root / "session.json")
         records = _read_frames(root / "frames.csv", root)
+        if not records:
+            raise SessionError("no frames: expected a row per frame after the header", path=str(root / "frames.csv"))
         return cls(root, *header, records)
 
     def __len__(self) -> int:
@@ -108,14 +133,21 @@ class Session:
 
     def __getitem__(self, i: int) -> Frame:
         rec = self.records[i]
-        rgb = _read_png(self.root / rec.rgb, rec, "rgb", np.uint8, 3)
-        depth = _read_png(self.root / rec.depth, rec, "depth", np.uint16, None)
-        radar = _read_npy(self.root / rec.radar, rec)
-        gt_path = self.root / "gt" / "glass" / (Path(rec.rgb).stem + ".png")
+        rgb = _read_png(self._file(rec, rec.rgb, "rgb"), rec, "rgb", np.uint8, 3)
+        depth = _read_png(self._file(rec, rec.depth, "depth"), rec, "depth", np.uint16, None)
+        radar = _read_npy(self._file(rec, rec.radar, "radar"), rec)
+        gt_rel = f"gt/glass/{Path(rec.rgb).stem}.png"
         gt = None
-        if gt_path.exists():
-            gt = _read_png(gt_path, rec, "gt", np.uint8, None) > 0
+        if (self.root / gt_rel).exists():
+            gt = _read_png(self._file(rec, gt_rel, "gt"), rec, "gt", np.uint8, None) > 0
         return Frame(rec.index, rec.stamp_ns, rgb, depth, radar, rec.world_from_base, gt, {"line": rec.line})
+
+    def _file(self, rec: FrameRecord, rel: str, field: str) -> Path:
+        """The session's file ``rel``, checked again on reading: a symlink may lead out of the folder."""
+        if not _inside(self.root, rel):
+            raise SessionError(f"path {rel!r} points outside the session folder", path=str(self.root / rel),
+                               line=rec.line, field=field)
+        return self.root / rel
 
     def apply_to(self, config: GlassnavConfig) -> GlassnavConfig:
         """``config`` with this session's camera intrinsics, radar configuration and extrinsics."""
@@ -136,11 +168,13 @@ def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         line = getattr(exc, "lineno", None)
         raise SessionError(f"not valid JSON ({getattr(exc, 'msg', exc)})", path=str(path), line=line) from None
+    except RecursionError:
+        raise SessionError("not a session header: JSON nested too deeply", path=str(path)) from None
     if not isinstance(data, dict):
         raise SessionError("expected a JSON object", path=str(path))
     if data.get("format") != FORMAT:
         raise SessionError(f"expected \"{FORMAT}\", got {data.get('format')!r}", path=str(path), field="format")
-    if data.get("version") != VERSION:
+    if isinstance(data.get("version"), bool) or data.get("version") != VERSION:
         raise SessionError(f"unsupported version {data.get('version')!r}; this glassnav reads version {VERSION}",
                            path=str(path), field="version")
     camera = CameraConfig(**_section(data, "camera", CAMERA_FIELDS, CAMERA_FIELDS, path))
@@ -150,6 +184,12 @@ def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.
             obj.validate()
         except GlassnavError as exc:
             raise SessionError(str(exc), path=str(path), field=section) from None
+    if max(camera.width, camera.height) > MAX_IMAGE_SIDE:
+        raise SessionError(f"expected at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE} pixels, got {camera.width:g} x "
+                           f"{camera.height:g}", path=str(path), field="camera")
+    if radar.num_points > MAX_RADAR_POINTS:
+        raise SessionError(f"expected at most {MAX_RADAR_POINTS} points (an A121 frame's limit), got "
+                           f"{radar.num_points}", path=str(path), field="radar.num_points")
     extrinsics = []
     for name in ("base_from_camera", "camera_from_radar"):
         if name not in data:
@@ -193,8 +233,18 @@ def _read_frames(path: Path, root: Path) -> list[FrameRecord]:
     if not path.is_file():
         raise SessionError("missing: a session folder holds session.json and frames.csv", path=str(path))
     records: list[FrameRecord] = []
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SessionError(f"cannot read it ({exc.strerror})", path=str(path)) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SessionError(f"not UTF-8 text (byte {exc.start})", path=str(path),
+                           line=raw[:exc.start].count(b"\n") + 1) from None
+    # A byte-order mark, as spreadsheets write, is not part of the first column's name.
+    reader = csv.reader(io.StringIO(text.removeprefix("\ufeff"), newline=""))
+    try:
         header = next(reader, None)
         if header is None:
             raise SessionError("empty; expected a header " + ",".join(COLUMNS), path=str(path), line=1)
@@ -203,12 +253,15 @@ def _read_frames(path: Path, root: Path) -> list[FrameRecord]:
             raise SessionError(f"header lacks column(s) {missing}; expected {','.join(COLUMNS)}",
                                path=str(path), line=1)
         col = {c: header.index(c) for c in COLUMNS}
-        for line, row in enumerate(reader, start=2):
+        for row in reader:
+            line = reader.line_num  # the row's last line: a quoted cell may span several
             if not row or all(not c.strip() for c in row):
                 continue
             if len(row) != len(header):
                 raise SessionError(f"expected {len(header)} cells, got {len(row)}", path=str(path), line=line)
             records.append(_parse_row({c: row[i].strip() for c, i in col.items()}, path, line, root))
+    except csv.Error as exc:  # e.g. a cell past the csv module's field size limit
+        raise SessionError(f"not readable as CSV ({exc})", path=str(path), line=reader.line_num) from None
     return records
 
 
@@ -222,10 +275,10 @@ def _parse_row(cells: dict[str, str], path: Path, line: int, root: Path) -> Fram
 
     for name in ("rgb", "depth", "radar"):
         rel = cells[name]
-        if not rel:
-            raise SessionError("empty; expected a path relative to the session folder", path=str(path),
-                               line=line, field=name)
-        if Path(rel).is_absolute() or not (root / rel).resolve().is_relative_to(root.resolve()):
+        if not rel or "\x00" in rel:
+            raise SessionError(f"{'empty' if not rel else 'holds a NUL byte'}; expected a path relative to the "
+                               "session folder", path=str(path), line=line, field=name)
+        if not _inside(root, rel):
             raise SessionError(f"path {rel!r} points outside the session folder", path=str(path), line=line,
                                field=name)
     pose_cells = [cells[c] for c in ("x", "y", "z", "qx", "qy", "qz", "qw")]
@@ -250,10 +303,44 @@ def _parse_row(cells: dict[str, str], path: Path, line: int, root: Path) -> Fram
                        line)
 
 
+def _inside(root: Path, rel: str) -> bool:
+    """Whether the relative path ``rel`` names something inside ``root`` once symlinks are followed."""
+    if "\x00" in rel or Path(rel).is_absolute():
+        return False
+    path = root / rel
+    try:
+        try:
+            resolved = path.resolve(strict=True)
+        except FileNotFoundError:  # missing (reading says so), or a link to nothing: resolved as far as it goes
+            resolved = path.resolve()
+        return resolved.is_relative_to(root.resolve())
+    except (OSError, RuntimeError):  # a symlink loop (RuntimeError before Python 3.13), a name too long
+        return False
+
+
+def _check_file_size(path: Path, limit: int, where: dict) -> int:
+    size = path.stat().st_size
+    if size > limit:
+        raise SessionError(f"{size} bytes, larger than the {limit} bytes allowed", **where)
+    return size
+
+
 def _read_png(path: Path, rec: FrameRecord, field: str, dtype: type, channels: int | None) -> np.ndarray:
     where = dict(path=str(path), line=rec.line, field=field)
     if not path.is_file():
         raise SessionError("file missing", **where)
+    _check_file_size(path, MAX_PNG_BYTES, where)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(24)  # the signature, then the IHDR chunk: length, type, width, height
+    except OSError as exc:
+        raise SessionError(f"cannot read it ({exc.strerror})", **where) from None
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise SessionError("not a readable PNG (no PNG signature and IHDR header: corrupt or truncated)", **where)
+    width, height = struct.unpack(">II", head[16:24])
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        raise SessionError(f"PNG header says {width} x {height} pixels; expected at most {MAX_IMAGE_SIDE} x "
+                           f"{MAX_IMAGE_SIDE}", **where)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise SessionError("not a readable PNG (corrupt or truncated)", **where)
@@ -275,6 +362,27 @@ def _read_npy(path: Path, rec: FrameRecord) -> np.ndarray:
     where = dict(path=str(path), line=rec.line, field="radar")
     if not path.is_file():
         raise SessionError("file missing", **where)
+    size = path.stat().st_size
+    try:  # the header first: its shape says how much memory loading would take
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            if version not in ((1, 0), (2, 0)):
+                raise ValueError(f"format version {version[0]}.{version[1]}; expected 1.0 or 2.0")
+            read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                           else np.lib.format.read_array_header_2_0)
+            shape, _, dtype = read_header(f)
+            data_bytes = size - f.tell()
+    except Exception as exc:  # numpy raises ValueError/OSError/EOFError for bad files
+        raise SessionError(f"not a readable .npy array ({exc})", **where) from None
+    if dtype.hasobject:
+        raise SessionError(f"holds Python objects (dtype {dtype}); expected numbers (never unpickled)", **where)
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > MAX_NPY_BYTES:
+        raise SessionError(f"header says shape {shape} of {dtype}, {nbytes} bytes; expected at most "
+                           f"{MAX_NPY_BYTES} bytes", **where)
+    if nbytes != data_bytes:
+        raise SessionError(f"not a readable .npy array: its header says {nbytes} bytes of data, the file holds "
+                           f"{data_bytes} (truncated or corrupt)", **where)
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as exc:  # numpy raises ValueError/OSError/EOFError for bad files

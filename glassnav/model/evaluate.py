@@ -100,12 +100,15 @@ def _probabilities(model: nn.Module, card: dict[str, Any], rgb: list[np.ndarray]
 def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
              splits: tuple[str, ...] | list[str] = ("mixed", "low_light"), out: str | os.PathLike | None = None,
              data_split: str = "test", batch_size: int = 8, device: str = "auto", threads: int = 0,
-             progress: bool = False) -> dict[str, Any]:
+             progress: bool = False, thresholds: tuple[float, ...] = ()) -> dict[str, Any]:
     """Metrics of every model on every subset of ``data_split``.
 
     ``models``: name -> a model file, an ``nn.Module`` with a ``default_card``, or ``'radar_overlay'``
     (default: :func:`default_models`). ``splits``: subsets of the test split, ``'mixed'`` (all frames)
     and / or ``'low_light'`` (manifest lighting dim or dark; empty without a manifest).
+    ``thresholds``: also count pixels at these probability thresholds (``"sweep"``: subset -> model ->
+    threshold -> precision, recall, IoU, F2), to pick the threshold for the nav loop, where a missed
+    glass pixel (the camera then clears the cell) costs more than a false one.
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
     "definitions", "setup"}``; with ``out`` also writes out/results.md and out/results.json."""
     root = Path(data_root)
@@ -132,6 +135,7 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         if model is not None:
             model.to(dev).eval()
     metrics = {s: {name: SegMetrics() for name in models} for s in splits}
+    sweep = {s: {name: np.zeros((len(thresholds), 3), np.int64) for name in models} for s in splits}  # tp fp fn
 
     from tqdm import tqdm
 
@@ -147,6 +151,11 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
                     keep = torch.from_numpy(members[s][first + start:first + end])
                     if keep.any():
                         metrics[s][name].update(prob[keep], gt_t[keep])
+                        truth = gt_t[keep] > 0.5
+                        for k, t in enumerate(thresholds):
+                            pred = prob[keep] >= t
+                            sweep[s][name][k] += [int((pred & truth).sum()), int((pred & ~truth).sum()),
+                                                  int((~pred & truth).sum())]
 
     results = {s: {name: m.compute() for name, m in per.items()} for s, per in metrics.items()}
     counts = {s: int(members[s].sum()) for s in splits}
@@ -154,6 +163,9 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
              "threshold": 0.5, "beta2": 0.3, "device": str(dev), "torch": torch.__version__,
              "models": {name: {"source": desc, "card": _plain(card)} for name, (_, card, desc) in resolved.items()}}
     report = {"metrics": results, "frames": counts, "definitions": DEFINITIONS, "setup": setup}
+    if thresholds:
+        report["sweep"] = {s: {name: {f"{t:g}": _sweep_row(c) for t, c in zip(thresholds, per[name])}
+                               for name in per} for s, per in sweep.items()}
     report["table"] = markdown_table(results, counts)
     if out is not None:
         out = Path(out)
@@ -161,6 +173,13 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         (out / "results.md").write_text(markdown_report(report))
         (out / "results.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
     return report
+
+
+def _sweep_row(counts: np.ndarray) -> dict[str, float]:
+    tp, fp, fn = (float(v) for v in counts)
+    p, r = tp / max(tp + fp, 1.0), tp / max(tp + fn, 1.0)
+    return {"precision": p, "recall": r, "iou": tp / max(tp + fp + fn, 1.0),
+            "f2": 5 * p * r / max(4 * p + r, 1e-12)}
 
 
 def _plain(card: dict[str, Any]) -> dict[str, Any]:
@@ -219,6 +238,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--thresholds", help="comma list of probability thresholds to sweep (precision, recall, "
+                                        "IoU, F2 each), e.g. 0.2,0.3,0.4,0.5")
 
 
 def models_from_args(specs: list[str] | None, overlay: bool = True) -> dict[str, Any]:
@@ -243,10 +264,16 @@ def models_from_args(specs: list[str] | None, overlay: bool = True) -> dict[str,
 def run(args: argparse.Namespace) -> int:
     models = models_from_args(args.model, overlay=not args.no_overlay)
     subsets = tuple(s.strip() for s in args.subsets.split(",") if s.strip())
+    thresholds = tuple(float(t) for t in args.thresholds.split(",")) if args.thresholds else ()
     report = evaluate(args.data_root, models, subsets, out=args.out, data_split=args.split,
                       batch_size=args.batch_size, device=args.device, threads=args.threads,
-                      progress=args.progress)
+                      progress=args.progress, thresholds=thresholds)
     print(report["table"], end="")
+    for subset, per in report.get("sweep", {}).items():
+        for name, rows in per.items():
+            cells = "; ".join(f"{t}: P {r['precision']:.3f} R {r['recall']:.3f} IoU {r['iou']:.3f} F2 {r['f2']:.3f}"
+                              for t, r in rows.items())
+            print(f"{subset} {name} thresholds: {cells}")
     print(f"wrote {Path(args.out) / 'results.md'} and {Path(args.out) / 'results.json'}")
     return 0
 

@@ -32,7 +32,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import ConfigError, GlassnavError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, pose_matrix, quaternion_to_matrix
-from glassnav.session import CAMERA_FIELDS, RADAR_FIELDS, Frame
+from glassnav.session import CAMERA_FIELDS, MAX_IMAGE_SIDE, RADAR_FIELDS, Frame
 
 log = logging.getLogger("glassnav")
 
@@ -172,7 +172,8 @@ class RosbagRecording:
                                    camera_from_radar=self.camera_from_radar.tolist())
 
     def frames(self) -> Iterator[Frame | Any]:
-        """Every matched colour frame in stamp order; one that cannot be read is a FrameFailure."""
+        """Every matched colour frame in stamp order; one that cannot be read is a FrameFailure, and so
+        is every frame left when the bag cannot be read past some message (damaged since it was opened)."""
         from glassnav.readers import FrameFailure
 
         last_use: dict[tuple[str, int], int] = {}
@@ -182,25 +183,29 @@ class RosbagRecording:
         cache: dict[tuple[str, int], bytes] = {}
         ordinals: Counter = Counter()
         nxt = 0
-        with self._open() as reader:
-            # The same connections as the first read, so that messages come in the same order.
-            conns = [c for c in reader.connections if c.topic in self._read_topics]
-            for conn, _, raw in reader.messages(connections=conns):
-                key = (conn.topic, ordinals[conn.topic])
-                ordinals[conn.topic] += 1
-                if key not in last_use:
-                    continue
-                cache[key] = raw
-                while nxt < len(self._plan) and all(k in cache for k in self._keys(self._plan[nxt])):
-                    plan = self._plan[nxt]
-                    yield self._frame(plan, cache, FrameFailure)
-                    for k in self._keys(plan):
-                        if last_use[k] == nxt:
-                            del cache[k]
-                    nxt += 1
+        broken = None
+        try:
+            with self._open() as reader:
+                # The same connections as the first read, so that messages come in the same order.
+                conns = [c for c in reader.connections if c.topic in self._read_topics]
+                for conn, _, raw in self._messages(reader, conns):
+                    key = (conn.topic, ordinals[conn.topic])
+                    ordinals[conn.topic] += 1
+                    if key not in last_use:
+                        continue
+                    cache[key] = raw
+                    while nxt < len(self._plan) and all(k in cache for k in self._keys(self._plan[nxt])):
+                        plan = self._plan[nxt]
+                        yield self._frame(plan, cache, FrameFailure)
+                        for k in self._keys(plan):
+                            if last_use[k] == nxt:
+                                del cache[k]
+                        nxt += 1
+        except SessionError as exc:  # from _open or _messages: the frames left cannot be read
+            broken = exc
         for plan in self._plan[nxt:]:
-            error = self._error(self.options.topics.colour, plan.stamp_ns, "a message of this frame was not "
-                                "found on the second read of the bag (was the bag modified?)")
+            error = broken or self._error(self.options.topics.colour, plan.stamp_ns, "a message of this frame was "
+                                          "not found on the second read of the bag (was the bag modified?)")
             yield FrameFailure(plan.index, error, {"stamp_ns": plan.stamp_ns, "topic": self.options.topics.colour})
 
     # ---- one frame ---------------------------------------------------------------------------------
@@ -263,6 +268,19 @@ class RosbagRecording:
     def _error(self, topic: str, stamp_ns: int, message: str) -> SessionError:
         return SessionError(f"{topic} at stamp {stamp_ns} ns: {message}", path=str(self.path))
 
+    def _messages(self, reader, conns) -> Iterator[tuple]:
+        """``reader.messages``, a damaged bag's error (raised while reading on) as a SessionError."""
+        messages = reader.messages(connections=conns)
+        while True:
+            try:
+                item = next(messages)
+            except StopIteration:
+                return
+            except Exception as exc:  # the storage plugins raise many types on a damaged file
+                raise SessionError(f"not a readable ROS 2 bag: reading its messages failed "
+                                   f"({type(exc).__name__}: {exc})", path=str(self.path)) from None
+            yield item
+
     @contextmanager
     def _open(self):
         from rosbags.rosbag2 import Reader
@@ -307,7 +325,7 @@ class RosbagRecording:
             scan = _Scan(self, topics)
             self._read_topics = wanted
             conns = [c for c in reader.connections if c.topic in wanted]
-            for conn, _, raw in reader.messages(connections=conns):
+            for conn, _, raw in self._messages(reader, conns):
                 scan.add(conn.topic, raw)
         self._settle(scan)
 
@@ -335,6 +353,9 @@ class RosbagRecording:
             self.radar.validate()
         except GlassnavError as exc:
             raise SessionError(str(exc), path=str(self.path)) from None
+        if max(self.camera.width, self.camera.height) > MAX_IMAGE_SIDE:
+            raise SessionError(f"camera intrinsics for {self.camera.width} x {self.camera.height} pixels; expected "
+                               f"at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE}", path=str(self.path))
         self._settle_extrinsics(scan.tree)
         if self.align:
             self._settle_alignment(scan)

@@ -42,6 +42,11 @@ from glassnav.sensors import RadarFlags
 MAX_JSON_BYTES = 1 << 20
 #: Frames read from the file at a time while iterating.
 READ_BLOCK_FRAMES = 256
+#: Most samples (sweeps x points) one frame may hold: the A121 SDK counts a frame's values in a uint16.
+#: A header claiming more is corrupt, and reading a block of such frames would exhaust memory.
+MAX_FRAME_SAMPLES = 65535
+#: Most frames an entry may hold (46 hours at 100 Hz); the per-frame columns are read whole on opening.
+MAX_FRAMES = 1 << 24
 # Peaks are looked for from this many envelope widths (FWHM) of the subsweep's profile, or from its
 # first point if that is farther. The direct leakage of PROFILE_4 reaches the noise floor by 0.76 m,
 # four of its 0.19 m widths (the default PeakConfig.min_range_m); in distance-5to200_no_cr_cancel.h5
@@ -295,6 +300,8 @@ class _Reader:
             data = json.loads(text)
         except (ValueError, TypeError) as exc:
             raise self.error(f"not valid JSON ({exc})", name) from None
+        except RecursionError:
+            raise self.error("not valid JSON for a recording: nested too deeply", name) from None
         if not isinstance(data, dict):
             raise self.error(f"expected a JSON object, got {type(data).__name__}", name)
         return data
@@ -404,6 +411,9 @@ def _check_frame_dataset(f: _Reader, ds: h5py.Dataset, name: str, sweeps: int) -
         raise f.error(f"expected complex samples, a compound {{real, imag}} of int16, got dtype {ds.dtype}", name)
     if ds.ndim != 3 or ds.shape[1] != sweeps:
         raise f.error(f"expected shape (frames, {sweeps} sweeps (sweeps_per_frame), points), got {ds.shape}", name)
+    if ds.shape[1] * ds.shape[2] > MAX_FRAME_SAMPLES or ds.shape[0] > MAX_FRAMES:
+        raise f.error(f"shape {ds.shape} is not an A121 recording's: expected at most {MAX_FRAME_SAMPLES} samples "
+                      f"(sweeps x points) per frame and {MAX_FRAMES} frames", name)
 
 
 def _subsweeps(f: _Reader, sensor: dict, metadata: dict, name: str, points: int) -> tuple[RecordingSubsweep, ...]:
@@ -548,7 +558,9 @@ def _frame_text(record: dict[str, Any]) -> str:
     flags = [label for key, label in (("data_saturated", "SATURATED"), ("frame_delayed", "delayed"),
                                       ("calibration_needed", "calibration-needed")) if record[key]]
     if "error" in record:
-        peaks = "no data (all samples zero)"
+        error = record["error"]  # "FILE frame N: why"; the line names the frame already
+        peaks = ("no data (all samples zero)" if "all samples are zero" in error
+                 else f"unusable frame ({error.rsplit(': ', 1)[-1]})")
     elif record["peaks"]:
         peaks = "  ".join(f"{p['range_m']:.4f} m ({p['amplitude']:.0f}, "
                           + ("inf" if p["snr_db"] is None else f"{p['snr_db']:.1f}") + " dB)"

@@ -132,6 +132,8 @@ def load_scene(path: str | os.PathLike) -> Scene:
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         line = getattr(exc, "lineno", "?")
         raise SceneError(f"{path}, line {line}: not valid JSON ({getattr(exc, 'msg', exc)})") from None
+    except RecursionError:
+        raise SceneError(f"{path}: JSON nested too deeply; not a scene file") from None
     try:
         return parse_scene(data)
     except SceneError as exc:
