@@ -20,7 +20,6 @@ import json
 import logging
 import math
 import os
-import struct
 from collections import Counter, defaultdict
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -31,18 +30,19 @@ import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import ConfigError, GlassnavError, SessionError
-from glassnav.geometry import check_rigid, matrix_to_quaternion, pose_matrix, quaternion_to_matrix
+from glassnav.geometry import check_rigid, pose_matrix
 from glassnav.session import CAMERA_FIELDS, MAX_IMAGE_SIDE, RADAR_FIELDS, Frame
+from glassnav.readers.ros_messages import (_check_size, _grid_text, _intrinsics, _span_text, _stamp_ns, _typestore,
+                                           align_depth_to_colour, decode_point_cloud, header_stamp_ns,
+                                           image_to_depth, image_to_rgb)
+from glassnav.readers.transforms import _Series, _TfTree, nearest
 
 log = logging.getLogger("glassnav")
 
 POSE_SOURCES = ("auto", "odom", "tf", "none")
 MISSING_POSE = ("skip", "keep_last")
-COLOUR_ENCODINGS = ("rgb8", "bgr8", "rgba8", "bgra8")
-DEPTH_ENCODINGS = ("16UC1", "mono16", "32FC1")
 RADAR_GRID_ATOL_M = 1e-4  # distances are float32: 0.1 mm is far above their rounding, far below a step
 CALIBRATION_KEYS = ("camera", "radar", "base_from_camera", "camera_from_radar")
-_POINT_FIELD_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 _MSGTYPES = {"colour": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image",
              "depth_raw": "sensor_msgs/msg/Image", "colour_info": "sensor_msgs/msg/CameraInfo",
              "depth_info": "sensor_msgs/msg/CameraInfo", "radar": "sensor_msgs/msg/PointCloud2",
@@ -560,307 +560,6 @@ class _Scan:
             series.add(stamp_ns, pose)
         series.finish()
         return series, child_from_base
-
-
-# ---- transforms ------------------------------------------------------------------------------------
-class _Series:
-    """Rigid transforms over time; :meth:`at` interpolates (linear + slerp) between the samples either
-    side of a stamp when both are within the tolerance, else takes the nearest within it."""
-
-    def __init__(self):
-        self._samples: list[tuple[int, np.ndarray]] = []
-
-    def add(self, stamp_ns: int, matrix: np.ndarray) -> None:
-        self._samples.append((stamp_ns, matrix))
-
-    def finish(self) -> None:
-        self._samples.sort(key=lambda s: s[0])
-        self.stamps_ns = np.asarray([s for s, _ in self._samples], dtype=np.int64)
-        self.matrices = [m for _, m in self._samples]
-
-    def at(self, stamp_ns: int, tol_ns: int) -> np.ndarray | None:
-        if not len(self.stamps_ns):
-            return None
-        i = int(np.searchsorted(self.stamps_ns, stamp_ns))
-        if i < len(self.stamps_ns) and self.stamps_ns[i] == stamp_ns:
-            return self.matrices[i]
-        before = stamp_ns - self.stamps_ns[i - 1] if i > 0 else None
-        after = self.stamps_ns[i] - stamp_ns if i < len(self.stamps_ns) else None
-        if before is not None and after is not None and before <= tol_ns and after <= tol_ns:
-            return interpolate(self.matrices[i - 1], self.matrices[i], before / (before + after))
-        best = min((d, k) for d, k in ((before, i - 1), (after, i)) if d is not None)
-        return self.matrices[best[1]] if best[0] <= tol_ns else None
-
-
-class _TfTree:
-    """A tf tree: every child frame has one parent and a static transform or a series over time."""
-
-    def __init__(self):
-        self._parent: dict[str, str] = {}
-        self._static: dict[str, np.ndarray] = {}  # child -> parent_from_child
-        self._dynamic: dict[str, _Series] = {}
-
-    def add(self, parent: str, child: str, parent_from_child: np.ndarray, stamp_ns: int | None) -> None:
-        if self._parent.setdefault(child, parent) != parent:
-            log.warning("tf: %s already has parent %s; ignoring a transform from %s", child, self._parent[child],
-                        parent)
-            return
-        if stamp_ns is None:
-            self._static[child] = parent_from_child
-        elif child not in self._static:
-            self._dynamic.setdefault(child, _Series()).add(stamp_ns, parent_from_child)
-
-    def finish(self) -> None:
-        for series in self._dynamic.values():
-            series.finish()
-
-    def frames(self) -> set[str]:
-        return set(self._parent) | set(self._parent.values())
-
-    def lookup(self, target: str, source: str, stamp_ns: int | None = None, tol_ns: int = 0,
-               any_time: bool = False) -> tuple[np.ndarray | None, str]:
-        """(target_from_source, "") or (None, why). Static links only unless ``stamp_ns`` is given;
-        ``any_time`` only asks whether a chain exists."""
-        target, source = target.lstrip("/"), source.lstrip("/")
-        up_source, up_target = self._to_root(source), self._to_root(target)
-        common = next((f for f in up_source if f in up_target), None)
-        if common is None:
-            known = self.frames()
-            absent = [f for f in (target, source) if f not in known]
-            return None, f"frame {' and '.join(absent)} not in tf" if absent else "the frames are not connected"
-        ancestor_from = []
-        for chain in (up_source, up_target):
-            m = np.eye(4)
-            for child in chain[:chain.index(common)]:
-                if child in self._static:
-                    link = self._static[child]
-                elif any_time:
-                    link = np.eye(4)
-                elif stamp_ns is None:
-                    return None, f"{self._parent[child]} -> {child} is not static"
-                else:
-                    link = self._dynamic[child].at(stamp_ns, tol_ns)
-                    if link is None:
-                        return None, f"no {self._parent[child]} -> {child} transform near {stamp_ns} ns"
-                m = link @ m
-            ancestor_from.append(m)
-        return rigid_inverse(ancestor_from[1]) @ ancestor_from[0], ""
-
-    def _to_root(self, frame: str) -> list[str]:
-        chain = [frame]
-        while chain[-1] in self._parent and len(chain) <= len(self._parent):
-            chain.append(self._parent[chain[-1]])
-        return chain
-
-
-def rigid_inverse(m: np.ndarray) -> np.ndarray:
-    out = np.eye(4)
-    out[:3, :3] = m[:3, :3].T
-    out[:3, 3] = -m[:3, :3].T @ m[:3, 3]
-    return out
-
-
-def interpolate(a: np.ndarray, b: np.ndarray, f: float) -> np.ndarray:
-    """The rigid transform a fraction ``f`` of the way from ``a`` to ``b``: translation linear,
-    rotation by slerp."""
-    qa, qb = np.array(matrix_to_quaternion(a[:3, :3])), np.array(matrix_to_quaternion(b[:3, :3]))
-    dot = float(qa @ qb)
-    if dot < 0:
-        qb, dot = -qb, -dot
-    if dot > 0.9995:  # nearly equal: slerp's sin(theta) would divide by almost zero
-        q = qa + f * (qb - qa)
-    else:
-        theta = math.acos(dot)
-        q = (math.sin((1 - f) * theta) * qa + math.sin(f * theta) * qb) / math.sin(theta)
-    out = np.eye(4)
-    out[:3, :3] = quaternion_to_matrix(*(q / np.linalg.norm(q)))
-    out[:3, 3] = (1 - f) * a[:3, 3] + f * b[:3, 3]
-    return out
-
-
-def nearest(reference_ns: np.ndarray, stamps_ns: np.ndarray, tol_ns: int) -> np.ndarray:
-    """For every reference stamp, the index into ``stamps_ns`` of the nearest stamp within ``tol_ns``
-    (the earlier on a tie), or -1."""
-    out = np.full(len(reference_ns), -1, dtype=np.int64)
-    if len(stamps_ns) == 0 or len(reference_ns) == 0:
-        return out
-    order = np.argsort(stamps_ns, kind="stable")
-    s = stamps_ns[order]
-    hi = np.minimum(np.maximum(np.searchsorted(s, reference_ns), 1), len(s) - 1)  # the later neighbour
-    lo = np.maximum(hi - 1, 0)
-    pick = np.where(np.abs(reference_ns - s[lo]) <= np.abs(s[hi] - reference_ns), lo, hi)
-    ok = np.abs(s[pick] - reference_ns) <= tol_ns
-    out[ok] = order[pick[ok]]
-    return out
-
-
-# ---- decoding --------------------------------------------------------------------------------------
-def header_stamp_ns(raw: bytes) -> int:
-    """header.stamp of a CDR-serialised message that starts with a std_msgs/Header, in ns.
-
-    The stamp is the first field after the 4-byte encapsulation header (int32 sec, uint32 nanosec),
-    so the first read of a bag need not decode images to synchronise them.
-    """
-    if len(raw) < 12 or raw[0] != 0 or raw[1] > 3:
-        raise ValueError("too short or not CDR to hold a header stamp")
-    sec, nanosec = struct.unpack_from("<iI" if raw[1] & 1 else ">iI", raw, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
-def image_to_rgb(msg) -> np.ndarray:
-    """sensor_msgs/Image rgb8, bgr8, rgba8 or bgra8 -> uint8 (H, W, 3) RGB."""
-    if msg.encoding not in COLOUR_ENCODINGS:
-        raise ValueError(f"colour encoding {msg.encoding!r} not supported; expected one of "
-                         f"{', '.join(COLOUR_ENCODINGS)}")
-    channels = 4 if msg.encoding.endswith("a8") else 3
-    pixels = image_pixels(msg, np.dtype(np.uint8), channels)
-    order = [2, 1, 0] if msg.encoding.startswith("bgr") else [0, 1, 2]
-    return np.ascontiguousarray(pixels[..., order])
-
-
-def image_to_depth(msg, depth_scale_m: float) -> np.ndarray:
-    """sensor_msgs/Image 16UC1/mono16 (units of ``depth_scale_m``) or 32FC1 (metres) -> uint16 (H, W)
-    in units of ``depth_scale_m``. 32FC1 NaN, inf, <= 0 or past the uint16 range become 0 (no depth)."""
-    if msg.encoding not in DEPTH_ENCODINGS:
-        raise ValueError(f"depth encoding {msg.encoding!r} not supported; expected one of "
-                         f"{', '.join(DEPTH_ENCODINGS)}")
-    if msg.encoding == "32FC1":
-        depth_m = image_pixels(msg, np.dtype(np.float32), 1)[..., 0].astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            units = np.round(depth_m / depth_scale_m)
-            units[~(np.isfinite(units) & (units > 0) & (units <= 65535))] = 0
-        return units.astype(np.uint16)
-    return image_pixels(msg, np.dtype(np.uint16), 1)[..., 0].copy()
-
-
-def image_pixels(msg, dtype: np.dtype, channels: int) -> np.ndarray:
-    """(H, W, channels) native-order array of an Image's pixels, honouring ``step`` (row padding)
-    and ``is_bigendian``."""
-    h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    row_bytes = w * channels * dtype.itemsize
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if h < 1 or w < 1:
-        raise ValueError(f"empty image {w}x{h}")
-    if step < row_bytes:
-        raise ValueError(f"step {step} is shorter than a row of {w} {msg.encoding} pixels ({row_bytes} bytes)")
-    if data.size < (h - 1) * step + row_bytes:
-        raise ValueError(f"{data.size} bytes of data, {w}x{h} at step {step} needs {h * step}")
-    rows = np.lib.stride_tricks.as_strided(data, shape=(h, row_bytes), strides=(step, 1), writeable=False)
-    order = ">" if msg.is_bigendian else "<"
-    pixels = np.ascontiguousarray(rows).view(dtype.newbyteorder(order)).reshape(h, w, channels)
-    return pixels.astype(dtype.newbyteorder("="), copy=False)
-
-
-def decode_point_cloud(msg, required: tuple[str, ...] = ()) -> np.ndarray:
-    """sensor_msgs/PointCloud2 -> structured array (width * height,) with one field per PointField,
-    decoded in one ``np.frombuffer``; honours point_step, row_step and is_bigendian."""
-    order = ">" if msg.is_bigendian else "<"
-    names, formats, offsets = [], [], []
-    for f in msg.fields:
-        if f.datatype not in _POINT_FIELD_TYPES:
-            raise ValueError(f"PointField {f.name!r} has unknown datatype {f.datatype}")
-        code = order + _POINT_FIELD_TYPES[f.datatype]
-        names.append(f.name)
-        formats.append(code if f.count <= 1 else (code, (f.count,)))
-        offsets.append(f.offset)
-    if missing := [n for n in required if n not in names]:
-        raise ValueError(f"PointCloud2 lacks field(s) {', '.join(missing)}; it has {', '.join(names) or 'none'}")
-    try:
-        dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": int(msg.point_step)})
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"PointCloud2 fields do not fit point_step {msg.point_step} ({exc})") from None
-    w, h, row_step = int(msg.width), int(msg.height), int(msg.row_step)
-    row_bytes = w * dtype.itemsize
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if h > 1 and row_step != row_bytes:
-        if row_step < row_bytes or data.size < h * row_step:
-            raise ValueError(f"row_step {row_step} and {data.size} bytes do not hold {h} rows of {w} points")
-        data = np.ascontiguousarray(data[:h * row_step].reshape(h, row_step)[:, :row_bytes])
-    if data.size < w * h * dtype.itemsize:
-        raise ValueError(f"{data.size} bytes of data, {w * h} points of {dtype.itemsize} bytes need "
-                         f"{w * h * dtype.itemsize}")
-    return np.frombuffer(data, dtype=dtype, count=w * h)
-
-
-def align_depth_to_colour(depth: np.ndarray, depth_camera: CameraConfig, colour_from_depth: np.ndarray,
-                          colour_camera: CameraConfig) -> np.ndarray:
-    """Depth image (uint16, units of depth_camera.depth_scale_m) -> the same depth as the colour
-    camera sees it: uint16 (colour H, W), along colour z, 0 where no depth pixel lands.
-
-    Each depth pixel's footprint (its corners at its depth) is projected into the colour image and
-    fills the colour pixels whose centres it covers, so upsampling leaves no holes; where footprints
-    overlap the nearest depth wins.
-    """
-    scale = depth_camera.depth_scale_m
-    v, u = np.nonzero(depth)
-    z = depth[v, u].astype(np.float64) * scale
-    x = (u - depth_camera.cx) * (z / depth_camera.fx)
-    y = (v - depth_camera.cy) * (z / depth_camera.fy)
-    half_x, half_y = 0.5 * z / depth_camera.fx, 0.5 * z / depth_camera.fy  # half a depth pixel at z
-    r, t = colour_from_depth[:3, :3], colour_from_depth[:3, 3]
-    centre = [r[i, 0] * x + r[i, 1] * y + r[i, 2] * z + t[i] for i in range(3)]
-    half = [r[i, 0] * half_x + r[i, 1] * half_y for i in range(3)]
-
-    def project(p: list) -> tuple[np.ndarray, np.ndarray]:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return (colour_camera.fx * p[0] / p[2] + colour_camera.cx,
-                    colour_camera.fy * p[1] / p[2] + colour_camera.cy)
-
-    uc, vc = project(centre)
-    ua, va = project([c - h for c, h in zip(centre, half)])
-    ub, vb = project([c + h for c, h in zip(centre, half)])
-    zc = centre[2]
-    units = np.round(zc / scale)
-    keep = np.isfinite(ua + va + ub + vb) & (zc > 0) & (units >= 1) & (units < 65535)
-    w, h = colour_camera.width, colour_camera.height
-    spans = []
-    for lo_edge, hi_edge, mid, size in ((np.minimum(ua, ub), np.maximum(ua, ub), uc, w),
-                                        (np.minimum(va, vb), np.maximum(va, vb), vc, h)):
-        lo, hi = np.ceil(lo_edge[keep]), np.ceil(hi_edge[keep]) - 1  # pixel centres inside [lo_edge, hi_edge)
-        empty = hi < lo  # a footprint smaller than a colour pixel: the pixel under its centre
-        lo[empty] = hi[empty] = np.round(mid[keep][empty])
-        spans.append((np.clip(lo, 0, size).astype(np.int64), np.clip(hi, -1, size - 1).astype(np.int64)))
-    (u0, u1), (v0, v1) = spans
-    values = units[keep].astype(np.uint16)
-    out = np.full(h * w, 65535, dtype=np.uint16)
-    if values.size:
-        for dv in range(int(max(0, (v1 - v0).max())) + 1):
-            for du in range(int(max(0, (u1 - u0).max())) + 1):
-                sel = (v0 + dv <= v1) & (u0 + du <= u1)
-                np.minimum.at(out, (v0[sel] + dv) * w + u0[sel] + du, values[sel])
-    out[out == 65535] = 0  # 65535 marks "unset" (a reading that far was dropped above)
-    return out.reshape(h, w)
-
-
-def _intrinsics(info) -> dict[str, Any]:
-    k = np.asarray(info.k, dtype=np.float64)
-    return {"width": int(info.width), "height": int(info.height), "fx": float(k[0]), "fy": float(k[4]),
-            "cx": float(k[2]), "cy": float(k[5])}
-
-
-def _check_size(image: np.ndarray, camera: CameraConfig, what: str) -> None:
-    if image.shape[:2] != (camera.height, camera.width):
-        raise ValueError(f"{what} is {image.shape[1]}x{image.shape[0]}, the camera_info says "
-                         f"{camera.width}x{camera.height}")
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def _grid_text(fields: dict) -> str:
-    return (f"start_point {fields['start_point']}, step_length {fields['step_length']} x "
-            f"base_step_length_m {fields['base_step_length_m']}")
-
-
-def _span_text(distances_m: np.ndarray) -> str:
-    return f"{distances_m[0]:.4f} m to {distances_m[-1]:.4f} m" if distances_m.size else "nothing"
-
-
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS2_HUMBLE)
 
 
 # ---- calibration file ------------------------------------------------------------------------------
