@@ -44,6 +44,7 @@ class OccupancyGrid:
     def __init__(self, config: GridConfig, glass: bool = True):
         self.config, self.glass_enabled = config, glass
         self._tiles: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+        self._bounds: tuple[int, int, int, int] | None = None  # min row, min col, max row, max col of the tiles
 
     # ---- per-frame update -------------------------------------------------------------------------
     def integrate(self, scan: Scan, glass_xyz_m: np.ndarray, beam: RadarBeam | None,
@@ -172,8 +173,8 @@ class OccupancyGrid:
         """(rows, cols) of the dense map (``to_map``) once the tiles holding ``xy_m`` (N, 2) are added."""
         t, res = self.config.tile_cells, self.config.resolution_m
         keys = np.floor(np.asarray(xy_m, np.float64).reshape(-1, 2) / (res * t)).astype(np.int64)[:, ::-1]
-        if self._tiles:
-            keys = np.concatenate([keys, np.array(list(self._tiles), np.int64)])
+        if self._bounds is not None:
+            keys = np.concatenate([keys, np.array(self._bounds, np.int64).reshape(2, 2)])
         if not len(keys):
             return (0, 0)
         span = keys.max(axis=0) - keys.min(axis=0) + 1
@@ -199,6 +200,14 @@ class OccupancyGrid:
                                  f"got {state[name].shape} {state[name].dtype}")
         self._tiles = {(int(r), int(c)): {name: np.array(state[name][i]) for name in LAYERS}
                        for i, (r, c) in enumerate(keys)}
+        self._bounds = None
+        for key in self._tiles:
+            self._extend_bounds(key)
+
+    def _extend_bounds(self, key: tuple[int, int]) -> None:
+        r, c = key
+        b = self._bounds
+        self._bounds = (r, c, r, c) if b is None else (min(b[0], r), min(b[1], c), max(b[2], r), max(b[3], c))
 
     # ---- reading ---------------------------------------------------------------------------------
     @property
@@ -233,11 +242,14 @@ class _Window:
         self.r0, self.c0 = tr0 * t, tc0 * t
         self.shape = ((tr1 - tr0 + 1) * t, (tc1 - tc0 + 1) * t)
         self.layers = _blank(self.shape)
-        for (tr, tc), tile in grid._tiles.items():
-            if tr0 <= tr <= tr1 and tc0 <= tc <= tc1:
-                sl = self._slice(tr, tc)
-                for name, layer in self.layers.items():
-                    layer[sl] = tile[name]
+        # Look up the window's own tiles (not every tile of the map): the cost follows the frame's extent.
+        for tr in range(tr0, tr1 + 1):
+            for tc in range(tc0, tc1 + 1):
+                tile = grid._tiles.get((tr, tc))
+                if tile is not None:
+                    sl = self._slice(tr, tc)
+                    for name, layer in self.layers.items():
+                        layer[sl] = tile[name]
         self.log_odds, self.glass = self.layers["log_odds"], self.layers["glass"]
         self.glass_normal, self.observed = self.layers["glass_normal"], self.layers["observed"]
 
@@ -256,7 +268,10 @@ class _Window:
         seen = self.observed.reshape(nr, t, nc, t).any(axis=(1, 3))
         for i, j in zip(*np.nonzero(seen)):
             key = (self.tr0 + int(i), self.tc0 + int(j))
-            tile = tiles.setdefault(key, _blank((t, t)))
+            if key not in tiles:
+                tiles[key] = _blank((t, t))
+                self.grid._extend_bounds(key)
+            tile = tiles[key]
             sl = self._slice(*key)
             for name, layer in self.layers.items():
                 tile[name][:] = layer[sl]
