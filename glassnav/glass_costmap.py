@@ -165,7 +165,9 @@ class GlassCostmap:
                 if self.voxels is not None:
                     step = self.config.voxel.resolution_m / 2
                     voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
-                    voxel_forget = [_quad_points(t, step) for t in self.tracker.removed if t.status == "released"]
+                    lateral = self.config.grid.release_lateral_m
+                    voxel_forget = [_quad_points(t, step, t.released_span_s(lateral))
+                                    for t in self.tracker.removed if t.status == "released"]
             clock.lap("tracking")
 
             if self.grid is not None:
@@ -234,7 +236,9 @@ class GlassCostmap:
         # A released pane forgets a band one cell either side of its line: its glass points fell on
         # both sides of a cell boundary.
         res = cfg.grid.resolution_m
-        forget = [segment_points(*t.segment_xy(), res / 2) + shift * res * np.array([np.cos(t.theta_rad), np.sin(t.theta_rad)])
+        lateral = cfg.grid.release_lateral_m
+        forget = [segment_points(*t.segment_xy(t.released_span_s(lateral)), res / 2)
+                  + shift * res * np.array([np.cos(t.theta_rad), np.sin(t.theta_rad)])
                   for t in self.tracker.removed if t.status == "released" for shift in (-1.0, 0.0, 1.0)]
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
@@ -337,9 +341,10 @@ class GlassCostmap:
         return dataclasses.asdict(self.config)
 
 
-def _quad_points(track, step_m: float) -> np.ndarray:
-    """Points covering a tracked pane's quad every ``step_m``, world frame, (N, 3)."""
-    xy = segment_points(*track.segment_xy(), step_m)
+def _quad_points(track, step_m: float, span_s: tuple[float, float] | None = None) -> np.ndarray:
+    """Points covering a tracked pane's quad (or its ``span_s`` along the line) every ``step_m``,
+    world frame, (N, 3)."""
+    xy = segment_points(*track.segment_xy(span_s), step_m)
     z0, z1 = float(track.extent[2]), float(track.extent[3])
     z = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / step_m)) + 1))
     return np.column_stack([np.repeat(xy, len(z), axis=0), np.tile(z, len(xy))])

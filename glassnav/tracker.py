@@ -13,7 +13,7 @@ t(theta) = (-sin theta, cos theta), extent s in [s0, s1] along t and z in [z0, z
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -175,6 +175,7 @@ class Track:
     hits: int = 1
     misses: int = 0  # consecutive, counted only while the pane should have been seen
     radar_past: int = 0  # consecutive frames the radar saw past the pane
+    past_feet_s: list = field(default_factory=list)  # where along the line (m) it did, those frames
     radar_hits: int = 0
 
     @property
@@ -193,12 +194,21 @@ class Track:
     def d_m(self) -> float:
         return float(self.kf.x[1, 0])
 
-    def segment_xy(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """The pane's ends on the floor plane, world x, y in m."""
+    def segment_xy(self, span_s: tuple[float, float] | None = None) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The pane's ends on the floor plane, world x, y in m (or those of ``span_s`` along its line)."""
         foot = self.d_m * normal(self.theta_rad)
         t = direction(self.theta_rad)
-        a, b = foot + self.extent[0] * t, foot + self.extent[1] * t
+        s0, s1 = span_s if span_s is not None else (self.extent[0], self.extent[1])
+        a, b = foot + s0 * t, foot + s1 * t
         return (float(a[0]), float(a[1])), (float(b[0]), float(b[1]))
+
+    def released_span_s(self, margin_m: float) -> tuple[float, float]:
+        """The stretch of the line (s0, s1, m) where the radar saw past the pane, widened by
+        ``margin_m`` and kept within the extent: what a release may forget. A smooth pane answers only
+        at the radar's specular point, so that is where the evidence is; the rest of the extent (which
+        a mask spilling past the pane can stretch) is left to the grid's own per-cell release."""
+        feet = self.past_feet_s or [0.5 * (self.extent[0] + self.extent[1])]
+        return max(self.extent[0], min(feet) - margin_m), min(self.extent[1], max(feet) + margin_m)
 
     def quad_world(self) -> np.ndarray:
         """(4, 3) corners, world frame, m: bottom-start, bottom-end, top-end, top-start."""
@@ -228,6 +238,7 @@ class GlassPlaneTracker:
         return {"next_id": self._next_id,
                 "tracks": [{"id": t.id, "x": t.kf.x[:, 0].tolist(), "P": t.kf.P.tolist(), "extent": t.extent.tolist(),
                             "status": t.status, "hits": t.hits, "misses": t.misses, "radar_past": t.radar_past,
+                            "past_feet_s": list(t.past_feet_s),
                             "radar_hits": t.radar_hits} for t in self.tracks]}
 
     def restore(self, state: dict) -> None:
@@ -237,8 +248,10 @@ class GlassPlaneTracker:
             kf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
             kf.x = np.array(t["x"], np.float64).reshape(2, 1)
             kf.P = np.array(t["P"], np.float64).reshape(2, 2)
-            tracks.append(Track(int(t["id"]), kf, np.array(t["extent"], np.float64), t["status"], int(t["hits"]),
-                                int(t["misses"]), int(t["radar_past"]), int(t["radar_hits"])))
+            tracks.append(Track(int(t["id"]), kf, np.array(t["extent"], np.float64), status=t["status"],
+                                hits=int(t["hits"]), misses=int(t["misses"]), radar_past=int(t["radar_past"]),
+                                past_feet_s=[float(v) for v in t.get("past_feet_s", [])],
+                                radar_hits=int(t["radar_hits"])))
         self.tracks, self.removed, self._next_id = tracks, [], int(state["next_id"])
 
     def confirmed(self) -> list[Track]:
@@ -379,10 +392,11 @@ class GlassPlaneTracker:
             if not on_core:  # maybe past the pane's true edge: no evidence either way
                 return
             tr.radar_past += 1
+            tr.past_feet_s.append(s_foot)
             if tr.radar_past >= cfg.release_frames:
                 tr.status = "released"
             return
-        tr.radar_past = 0
+        tr.radar_past, tr.past_feet_s = 0, []
         sign = math.copysign(1.0, signed)
         H = np.array([[sign * float(direction(tr.theta_rad) @ origin[:2]), -sign]])
         r2 = cfg.radar_sigma_m ** 2
