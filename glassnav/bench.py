@@ -93,14 +93,17 @@ def bench_model(frames: int = 12, repeats: int = 10, threads: int = 2) -> dict:
     with torch.inference_mode():
         out["default_torch_ms"] = _time_ms(lambda: segmenter._model(rgb_t, mask_t), repeats)
     out["default_input"] = [h, w]
+    onnx_dir = tempfile.TemporaryDirectory()
+    onnx_segmenter = None
     try:
         from glassnav.segmenter import _onnx_session, export_graph
 
-        with tempfile.TemporaryDirectory() as tmp:
-            onnx_path = export_graph(segmenter._model, rgb_t, mask_t, Path(tmp) / "m.onnx")
-            session = _onnx_session(onnx_path, threads)
-            feeds = {"rgb": rgb_t.numpy(), "radar_mask": mask_t.numpy()}
-            out["default_onnx_ms"] = _time_ms(lambda: session.run(None, feeds), repeats)
+        onnx_path = export_graph(segmenter._model, rgb_t, mask_t, Path(onnx_dir.name) / "m.onnx")
+        session = _onnx_session(onnx_path, threads)
+        feeds = {"rgb": rgb_t.numpy(), "radar_mask": mask_t.numpy()}
+        out["default_onnx_ms"] = _time_ms(lambda: session.run(None, feeds), repeats)
+        onnx_segmenter = Segmenter(segmenter._model, segmenter.card,
+                                   SegmenterConfig(backend="onnx", threads=threads), onnx_path=onnx_path)
     except ImportError:
         out["default_onnx_ms"] = None
     reference = create_model("glassformer_b2", head_before_resize=False).eval()
@@ -112,17 +115,26 @@ def bench_model(frames: int = 12, repeats: int = 10, threads: int = 2) -> dict:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
         data = [session[i] for i in range(len(session))]
         config = session.apply_to(GlassnavConfig())
-    costmap = GlassCostmap(config, segmenter=segmenter)
+    out["update_ms"], out["segment_ms"] = _whole_update_ms(GlassCostmap(config, segmenter=segmenter), data,
+                                                           max(1, repeats // 5))
+    out["update_hz"] = 1e3 / out["update_ms"]
+    if onnx_segmenter is not None:
+        out["update_onnx_ms"], _ = _whole_update_ms(GlassCostmap(config, segmenter=onnx_segmenter), data,
+                                                    max(1, repeats // 5))
+    onnx_dir.cleanup()
+    return out
+
+
+def _whole_update_ms(costmap: GlassCostmap, data: list, rounds: int) -> tuple[float, float]:
+    """Median ms of the whole update and of its segment stage over ``rounds`` passes of ``data``."""
     totals, seg = [], []
-    for _ in range(max(1, repeats // 5)):
+    for _ in range(rounds):
         for f in data:
             t0 = time.perf_counter()
             result = costmap.update(f.rgb, f.depth, f.radar, f.world_from_base)
             totals.append((time.perf_counter() - t0) * 1e3)
             seg.append(result.timings_ms["segment"])
-    out["update_ms"], out["segment_ms"] = float(np.median(totals)), float(np.median(seg))
-    out["update_hz"] = 1e3 / out["update_ms"]
-    return out
+    return float(np.median(totals)), float(np.median(seg))
 
 
 def model_markdown(result: dict, command: str) -> str:
@@ -140,7 +152,13 @@ def model_markdown(result: dict, command: str) -> str:
              f"({1e3 / result['reference_b2_ms']:.1f} fps) | - |", "",
              f"Whole `GlassCostmap.update` with `glassformer_b0_fast` (PyTorch backend) on 640 x 480 frames: "
              f"**{result['update_ms']:.1f} ms ({result['update_hz']:.1f} Hz)**, of which the segmenter "
-             f"{result['segment_ms']:.1f} ms. Goal 20 Hz: {'met' if result['update_hz'] >= 20 else 'NOT met'}.", ""]
+             f"{result['segment_ms']:.1f} ms. Goal 20 Hz: {'met' if result['update_hz'] >= 20 else 'NOT met'}."]
+    if result.get("update_onnx_ms"):
+        hz = 1e3 / result["update_onnx_ms"]
+        lines += ["", f"The same with the ONNX Runtime backend (`config.model.backend = \"onnx\"`, after "
+                  f"`glassnav export-onnx`): **{result['update_onnx_ms']:.1f} ms ({hz:.1f} Hz)**; goal 20 Hz: "
+                  f"{'met' if hz >= 20 else 'NOT met'}."]
+    lines.append("")
     return "\n".join(lines)
 
 
