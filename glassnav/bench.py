@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from glassnav.config import GlassnavConfig
+from glassnav.config import GlassnavConfig, ModelConfig
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.session import Session
 from glassnav.sim.simulate import simulate_session
@@ -38,7 +38,7 @@ def bench_core(frames: int = 12, repeats: int = 10, octomap_frames: int = 3) -> 
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
         data = [session[i] for i in range(len(session))]
-        config = session.apply_to(GlassnavConfig())
+        config = session.apply_to(GlassnavConfig(model=ModelConfig(path="none")))
     costmap = GlassCostmap(config)
     laps: dict[str, list[float]] = {s: [] for s in STAGES}
     totals = []
@@ -114,7 +114,7 @@ def bench_model(frames: int = 12, repeats: int = 10, threads: int = 2) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
         data = [session[i] for i in range(len(session))]
-        config = session.apply_to(GlassnavConfig())
+        config = session.apply_to(GlassnavConfig(model=ModelConfig(path="none")))
     out["update_ms"], out["segment_ms"] = _whole_update_ms(GlassCostmap(config, segmenter=segmenter), data,
                                                            max(1, repeats // 5))
     out["update_hz"] = 1e3 / out["update_ms"]
@@ -232,7 +232,7 @@ def bench_tracking(frames: int = 12, repeats: int = 10, size: tuple[int, int] = 
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
         data = [session[i] for i in range(len(session))]
-        config = session.apply_to(GlassnavConfig())
+        config = session.apply_to(GlassnavConfig(model=ModelConfig(path="none")))
         # Tracker on the 640 x 480 frames; the 3D map beside a 2D grid at the same 0.10 m.
         laps = _stage_medians(GlassCostmap(dataclasses.replace(config, tracking=True)), data, repeats)
         out["tracking_ms"] = laps["tracking"]
@@ -247,7 +247,7 @@ def bench_tracking(frames: int = 12, repeats: int = 10, size: tuple[int, int] = 
             row = {"frames": len(poses(scene))}
             for label, tracking in (("prior", False), ("prior_tracker", True)):
                 s = Session.open(folder)
-                costmap = GlassCostmap(s.apply_to(GlassnavConfig(tracking=tracking)))
+                costmap = GlassCostmap(s.apply_to(GlassnavConfig(tracking=tracking, model=ModelConfig(path="none"))))
                 for i in range(len(s)):
                     f = s[i]
                     costmap.update(f.rgb, f.depth, f.radar, f.world_from_base)

@@ -151,13 +151,14 @@ MASK_THRESHOLD = 0.35
 @dataclass
 class ModelConfig:
     """The glass segmentation model. ``path``: a weights file; ``'default'``: the shipped
-    models/glassformer_b0_fast; ``'none'``: the radar prior is the glass mask.
+    models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
+    ``'none'``: the radar prior is the glass mask.
 
-    The default is ``'none'`` while the shipped weights (an early CPU training run, docs/model.md)
-    hold less glass and add more false obstacles in maps than the radar prior alone.
+    The shipped model is the default: over every built-in scene and lighting it holds 92.2 % of the
+    glass against the prior's 86.8 %, with 1.9 % against 1.7 % false obstacles (docs/benchmarks.md).
     """
 
-    path: str = "none"
+    path: str = "default"
     backend: str = "torch"  # "torch" or "onnx" (needs `glassnav export-onnx MODEL` once)
     threads: int = 2
     threshold: float = MASK_THRESHOLD  # on the glass probability

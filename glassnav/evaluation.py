@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from glassnav.config import CameraConfig, GlassnavConfig, GridConfig
+from glassnav.config import CameraConfig, GlassnavConfig, GridConfig, ModelConfig
 from glassnav.errors import GlassnavError, InputError
 from glassnav.gridmap import GridMap
 
@@ -128,8 +128,9 @@ def render_frames(scene, size: tuple[int, int], max_frames: int | None = None):
 
 
 def rig_config(rig, **changes) -> GlassnavConfig:
+    """The config of a simulator rig; the segmenter is handed in by the caller (none: the prior)."""
     config = GlassnavConfig(camera=rig.camera, radar=rig.radar, base_from_camera=rig.base_from_camera.tolist(),
-                            camera_from_radar=rig.camera_from_radar.tolist())
+                            camera_from_radar=rig.camera_from_radar.tolist(), model=ModelConfig(path="none"))
     return dataclasses.replace(config, **changes)
 
 

@@ -199,6 +199,8 @@ class GlassCostmap:
         m = self.config.model
         path = resolve_model_path(m.path)
         if path is None:
+            if m.path == "default":
+                log.warning("the shipped segmentation model is not installed: the radar prior is the glass mask")
             return None
         self.segmenter_source = str(path)
         return Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))

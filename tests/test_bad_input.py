@@ -19,7 +19,7 @@ import pytest
 
 from glassnav import GlassCostmap, GlassnavConfig
 from glassnav import session as session_module
-from glassnav.config import CameraConfig, RadarConfig
+from glassnav.config import CameraConfig, ModelConfig, RadarConfig
 from glassnav.errors import InputError, ModelError, SessionError
 from glassnav.geometry import from_xy_yaw
 from glassnav.radar import RangeProfile, synthetic_iq
@@ -35,7 +35,8 @@ from tests.test_glass_costmap import _same, _snapshot
 from tests.test_session import _edit_header, _edit_row, _write
 
 CAMERA = CameraConfig().scaled_to(32, 24)
-CONFIG = dataclasses.replace(GlassnavConfig(), camera=CAMERA)
+# The radar prior as the glass mask: these tests are about input handling, not the network.
+CONFIG = dataclasses.replace(GlassnavConfig(), camera=CAMERA, model=ModelConfig(path="none"))
 
 
 # ---- GlassCostmap.update ---------------------------------------------------------------------------

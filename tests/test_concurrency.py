@@ -7,6 +7,7 @@ import time
 import numpy as np
 
 from glassnav import GlassCostmap, GlassnavConfig
+from glassnav.config import ModelConfig
 from glassnav.session import Session
 from glassnav.sim.simulate import simulate_session
 from tests.conftest import pane_scene
@@ -22,7 +23,7 @@ def _digest(grid) -> str:
 def test_snapshots_taken_during_updates_are_whole_frames(tmp_path):
     session = Session.open(simulate_session(pane_scene(), tmp_path / "s", size=(160, 120)))
     frames = [session[i] for i in range(len(session))]
-    costmap = GlassCostmap.from_session(session, GlassnavConfig())
+    costmap = GlassCostmap.from_session(session, GlassnavConfig(model=ModelConfig(path="none")))
     after_frame = {_digest(costmap.grid_map())}  # the state before any frame
     seen, errors, stop = [], [], threading.Event()
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from glassnav import GlassCostmap, GlassnavConfig
+from glassnav.config import ModelConfig
 from glassnav.errors import CheckpointError
 from glassnav.exports import load_map
 from glassnav.replay import replay
@@ -18,7 +19,7 @@ from glassnav.session import Session
 from glassnav.sim.simulate import simulate_session
 from tests.conftest import pane_scene
 
-CONFIG = GlassnavConfig(tracking=True, maps="both")
+CONFIG = GlassnavConfig(tracking=True, maps="both", model=ModelConfig(path="none"))
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +76,7 @@ def test_ctrl_c_then_resume_gives_the_uninterrupted_map(session_dir, tmp_path):
 def test_kill_9_mid_replay_then_resume_gives_the_uninterrupted_map(session_dir, tmp_path):
     """A replay killed with SIGKILL (no chance to clean up) resumes from its last periodic checkpoint."""
     cfg = tmp_path / "config.json"
-    cfg.write_text(json.dumps({"tracking": True, "maps": "both"}))
+    cfg.write_text(json.dumps({"tracking": True, "maps": "both", "model": {"path": "none"}}))
     full = tmp_path / "full"
     assert replay(session_dir, full, config=CONFIG, progress=False).integrated == 25
     out = tmp_path / "killed"
@@ -97,7 +98,7 @@ def test_kill_9_mid_replay_then_resume_gives_the_uninterrupted_map(session_dir, 
 def test_a_checkpoint_of_another_configuration_is_refused(session_dir, tmp_path):
     costmap = GlassCostmap.from_session(session_dir, CONFIG)
     path = costmap.save_state(tmp_path / "c.npz")
-    other = GlassCostmap.from_session(session_dir, GlassnavConfig())
+    other = GlassCostmap.from_session(session_dir, GlassnavConfig(model=ModelConfig(path="none")))
     before = other.grid_map().log_odds.copy()
     with pytest.raises(CheckpointError, match="another configuration; differs in maps, tracking"):
         other.load_state(path)

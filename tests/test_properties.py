@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from glassnav import GlassCostmap, GlassnavConfig
-from glassnav.config import CameraConfig, RadarConfig
+from glassnav.config import CameraConfig, ModelConfig, RadarConfig
 from glassnav.errors import GlassnavError
 from glassnav.geometry import quaternion_to_matrix
 from glassnav.radar import synthetic_iq
@@ -39,7 +39,8 @@ settings.register_profile("long", max_examples=2000, deadline=None, suppress_hea
 PROFILE = settings.get_profile(os.environ.get("GLASSNAV_HYPOTHESIS_PROFILE", "ci"))
 
 CAMERA = CameraConfig().scaled_to(32, 24)
-CONFIG = dataclasses.replace(GlassnavConfig(), camera=CAMERA)
+# The radar prior as the glass mask: these properties are about input handling, not the network.
+CONFIG = dataclasses.replace(GlassnavConfig(), camera=CAMERA, model=ModelConfig(path="none"))
 H, W = CAMERA.height, CAMERA.width
 N = RadarConfig().num_points
 DTYPES = (np.uint8, np.uint16, np.int32, np.float32, np.float64, np.bool_, np.complex128)
@@ -236,7 +237,7 @@ def _read_everything(root: Path) -> None:
         session = Session.open(root)
     except GlassnavError:
         return
-    GlassCostmap(session.apply_to(GlassnavConfig()))  # what it says about the camera and radar is usable
+    GlassCostmap(session.apply_to(CONFIG))  # what it says about the camera and radar is usable
     for i, frame in enumerate(session.frames()):
         assert isinstance(frame, Frame) or isinstance(frame.error, GlassnavError)
         try:
