@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from glassnav.config import GlassnavConfig, ModelConfig
+from glassnav.geometry import depth_points_world
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.session import Session
 from glassnav.sim.simulate import simulate_session
@@ -193,14 +194,10 @@ def bench_render(frames: int = 10, sizes: tuple = ((320, 240), (640, 480))) -> d
 
 
 def depth_cloud_world(depth: np.ndarray, config: GlassnavConfig, world_from_base: np.ndarray) -> tuple:
-    """Every valid depth pixel as a world point cloud (N, 3) and the camera origin."""
-    cam = config.camera
-    z = depth.astype(np.float64) * cam.depth_scale_m
-    v, u = np.nonzero((z >= cam.min_depth_m) & (z <= cam.max_depth_m))
-    zz = z[v, u]
-    pts = np.stack([(u - cam.cx) / cam.fx * zz, (v - cam.cy) / cam.fy * zz, zz], axis=1)
+    """Every valid depth pixel (sensor units) as a world point cloud (N, 3) and the camera origin."""
     world_from_camera = world_from_base @ np.asarray(config.base_from_camera)
-    return pts @ world_from_camera[:3, :3].T + world_from_camera[:3, 3], world_from_camera[:3, 3].copy()
+    depth_m = depth.astype(np.float64) * config.camera.depth_scale_m
+    return depth_points_world(depth_m, config.camera, world_from_camera), world_from_camera[:3, 3].copy()
 
 
 def _bench_octomap(frames: list, config: GlassnavConfig) -> dict | None:

@@ -39,6 +39,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, GridConfig, ModelConfig
 from glassnav.errors import GlassnavError, InputError
 from glassnav.gridmap import GridMap
+from glassnav.metrics import lookup
 
 METHODS = ("depth_only", "octomap", "prior", "prior_tracker", "model", "model_tracker")
 #: Methods whose input does not depend on the lighting (depth and radar are rendered independently of
@@ -79,8 +80,7 @@ def map_metrics(truth: GridMap, grid: GridMap, visible: np.ndarray, tolerance_ce
     if visible.shape != truth.shape:
         raise InputError(f"visible must have the truth's shape {truth.shape}, got {visible.shape}")
     rows, cols = np.nonzero(visible)
-    rc = grid.cell_of(truth.center_of(rows, cols))
-    inside = (rc[:, 0] >= 0) & (rc[:, 0] < grid.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < grid.shape[1])
+    rc, inside = lookup(truth, visible, grid)
     occ = np.zeros(len(rows), bool)
     near = np.zeros(len(rows), bool)
     unknown = np.ones(len(rows), bool)

@@ -15,6 +15,7 @@ import numpy as np
 
 from glassnav.evaluation import METHODS, evaluate_scene
 from glassnav.gridmap import GridMap
+from glassnav.metrics import lookup
 
 LABELS = {"depth_only": "depth only", "octomap": "OctoMap", "prior": "radar prior", "prior_tracker": "prior + tracker",
           "model": "segmenter", "model_tracker": "segmenter + tracker"}
@@ -50,13 +51,11 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
 
 def _on_truth(grid: GridMap, truth: GridMap) -> np.ndarray:
     """``grid``'s occupancy (-1/0/100) sampled at ``truth``'s cell centres (unknown outside)."""
-    rows, cols = np.indices(truth.shape)
-    rc = grid.cell_of(truth.center_of(rows.ravel(), cols.ravel()))
-    inside = (rc[:, 0] >= 0) & (rc[:, 0] < grid.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < grid.shape[1])
-    out = np.full(rows.size, -1, np.int8)
+    rc, inside = lookup(truth, np.ones(truth.shape, bool), grid)
+    out = np.full(len(rc), -1, np.int8)
     occ = grid.occupancy()
     out[inside] = occ[rc[inside, 0], rc[inside, 1]]
-    glass = np.zeros(rows.size, bool)
+    glass = np.zeros(len(rc), bool)
     glass[inside] = grid.glass_mask()[rc[inside, 0], rc[inside, 1]]
     return out.reshape(truth.shape), glass.reshape(truth.shape)
 

@@ -118,3 +118,13 @@ def segment_points(a, b, step_m: float) -> np.ndarray:
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     n = max(2, int(math.ceil(np.linalg.norm(b - a) / step_m)) + 1)
     return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
+
+
+def depth_points_world(depth_m: np.ndarray, camera, world_from_camera: np.ndarray, stride: int = 1) -> np.ndarray:
+    """Every ``stride``-th depth pixel (rows and columns) within the camera's valid range as a world
+    point, (N, 3) float64 metres. depth_m: (H, W) metres along camera z; camera: a CameraConfig."""
+    z = np.asarray(depth_m)[::stride, ::stride]
+    v, u = np.nonzero((z >= camera.min_depth_m) & (z <= camera.max_depth_m))
+    zz = z[v, u].astype(np.float64)
+    points = np.column_stack([(u * stride - camera.cx) / camera.fx * zz, (v * stride - camera.cy) / camera.fy * zz, zz])
+    return transform_points(np.asarray(world_from_camera, np.float64), points)

@@ -20,7 +20,7 @@ from glassnav import radar as radar_stage
 from glassnav.config import GlassnavConfig
 from glassnav.costmap import costmap_from_grid
 from glassnav.errors import ConfigError, InputError, ModelError
-from glassnav.geometry import as_world_from_base, segment_points, transform_points
+from glassnav.geometry import as_world_from_base, depth_points_world, segment_points, transform_points
 from glassnav.glass_points import Plane, glass_points
 from glassnav.grid import OccupancyGrid, RadarBeam
 from glassnav.gridmap import GridMap
@@ -259,12 +259,7 @@ class GlassCostmap:
     def _depth_points(self, depth_m: np.ndarray, world_from_camera: np.ndarray) -> np.ndarray:
         """Every ``voxel.stride_for(fx)``-th valid depth pixel as a world point (N, 3), metres."""
         cam = self.config.camera
-        s = self.config.voxel.stride_for(cam.fx)
-        z = depth_m[::s, ::s]
-        v, u = np.nonzero((z >= cam.min_depth_m) & (z <= cam.max_depth_m))
-        zz = z[v, u].astype(np.float64)
-        camera_points = np.column_stack([(u * s - cam.cx) / cam.fx * zz, (v * s - cam.cy) / cam.fy * zz, zz])
-        return transform_points(world_from_camera, camera_points)
+        return depth_points_world(depth_m, cam, world_from_camera, self.config.voxel.stride_for(cam.fx))
 
     def _visualize(self, rgb: np.ndarray, depth_m: np.ndarray, result: FrameResult, stamp_ns: int | None) -> None:
         """Hand the frame to the visualizer; map snapshots are made only if it logs them."""

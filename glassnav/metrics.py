@@ -7,7 +7,7 @@ import numpy as np
 from glassnav.gridmap import GridMap
 
 
-def _lookup(truth: GridMap, mask: np.ndarray, grid: GridMap) -> tuple[np.ndarray, np.ndarray]:
+def lookup(truth: GridMap, mask: np.ndarray, grid: GridMap) -> tuple[np.ndarray, np.ndarray]:
     """Cells of ``grid`` at the centres of ``truth``'s cells in ``mask``; and which fall inside it."""
     rows, cols = np.nonzero(mask)
     rc = grid.cell_of(truth.center_of(rows, cols))
@@ -21,7 +21,7 @@ def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tup
     Returns (over all glass cells, over those ``grid`` observed, number of glass cells). A pane on a
     cell boundary may be marked on either side, hence the tolerance.
     """
-    rc, inside = _lookup(truth, truth.glass_mask(), grid)
+    rc, inside = lookup(truth, truth.glass_mask(), grid)
     held = np.zeros(len(rc), bool)
     seen = np.zeros(len(rc), bool)
     held[inside] = grid.occupied_near(rc[inside, 0], rc[inside, 1], tolerance_cells)
@@ -31,7 +31,7 @@ def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tup
 
 def glass_free_share(truth: GridMap, grid: GridMap) -> float:
     """Share of ground-truth glass cells that ``grid`` calls free: what a planner would drive through."""
-    rc, inside = _lookup(truth, truth.glass_mask(), grid)
+    rc, inside = lookup(truth, truth.glass_mask(), grid)
     free = np.zeros(len(rc), bool)
     free[inside] = grid.occupancy()[rc[inside, 0], rc[inside, 1]] == 0
     return float(free.mean()) if len(free) else 0.0
