@@ -89,8 +89,9 @@ class VoxelMap:
             return
 
         # Everything this frame touches lies in the box of the origin, the ray ends and the glass points.
-        box = np.concatenate([origin[None], hits, far, glass])
-        win = _Window(box.min(axis=0), box.max(axis=0), res, cfg.block_voxels)
+        parts = [a for a in (origin[None], hits, far, glass) if len(a)]
+        win = _Window(np.min([a.min(axis=0) for a in parts], axis=0),
+                      np.max([a.max(axis=0) for a in parts], axis=0), res, cfg.block_voxels)
         hit_lin = win.linear(hits)
         # One ray per distinct endpoint voxel, hits and truncated rays apart (module docstring).
         rays = np.concatenate([hits[win.first_per_voxel(hit_lin)],
@@ -98,30 +99,42 @@ class VoxelMap:
         if len(rays) > cfg.max_rays:
             rays = rays[:: math.ceil(len(rays) / cfg.max_rays)]
 
-        free = np.zeros(win.size, bool)
+        # One byte per window voxel: 1 a ray crossed it, 2 a depth point ended in it, 4 marked glass.
+        flags = np.zeros(-(-win.size // 8) * 8, np.uint8)
         # Near the sensor rays crowd together: the part of each ray in [2^-(L+1), 2^-L] of its length is
         # cast for one ray per distinct endpoint on a lattice 2^L voxels coarse, which keeps the rays'
         # spacing there no wider than at their ends (module docstring).
+        segments = []
         for level in range(_RAY_LEVELS):
             t0 = 0.0 if level == _RAY_LEVELS - 1 else 0.5 ** (level + 1)
-            free[win.ray_voxels(origin, rays, 1.0, t0, 0.5 ** level)] = True
+            segments.append((rays, np.full(len(rays), t0, np.float32), np.full(len(rays), 0.5 ** level, np.float32)))
             if level < _RAY_LEVELS - 1:
                 rays = rays[win.first_per_voxel(win.linear(rays, 2 ** (level + 1)), 2 ** (level + 1))]
-        hit = np.zeros(win.size, bool)
-        hit[hit_lin] = True
-        marked = np.zeros(win.size, bool)
-        marked[win.linear(glass)] = True
-        free &= ~hit
+        ends, t0, t1 = (np.concatenate(parts) for parts in zip(*segments))
+        flags[win.ray_voxels(origin, ends, 1.0, t0, t1)] = 1
+        flags[hit_lin] = 2  # a voxel hit this frame gets no miss
+        if len(glass):
+            g_lin = win.linear(glass)
+            flags[g_lin] |= 4
 
-        lin = np.flatnonzero(free | hit | marked)
+        lin = _flatnonzero_sparse(flags)
+        f = flags[lin]
         slot, local = self._locate(win, lin)
-        g = self._glass[slot, local]
-        g = np.minimum(g + cfg.glass_hit * marked[lin], cfg.glass_clamp_max)
-        self._glass[slot, local] = g
-        miss = free[lin] & ~(g > cfg.glass_threshold)  # a see-through ray never clears held glass
-        lo = self._log_odds[slot, local] + cfg.miss * miss + cfg.hit * hit[lin]
-        self._log_odds[slot, local] = np.clip(lo, cfg.clamp_min, cfg.clamp_max)
-        self._observed[slot, local] = True
+        flat = slot * cfg.block_voxels ** 3 + local  # into the pools, raveled
+        glass_pool, log_odds_pool = self._glass.reshape(-1), self._log_odds.reshape(-1)
+        g = glass_pool[flat]
+        marked = (f & 4) > 0
+        if len(glass):
+            g[marked] = np.minimum(g[marked] + cfg.glass_hit, cfg.glass_clamp_max)
+            glass_pool[flat[marked]] = g[marked]
+        # 0 nothing, 1 miss, 2 hit; a see-through ray never clears held glass.
+        code = (f & 3).astype(np.intp)
+        code[(code == 1) & (g > cfg.glass_threshold)] = 0
+        lo = log_odds_pool[flat]
+        lo += np.array([0.0, cfg.miss, cfg.hit, cfg.hit], np.float32)[code]
+        np.clip(lo, cfg.clamp_min, cfg.clamp_max, out=lo)
+        log_odds_pool[flat] = lo
+        self._observed.reshape(-1)[flat] = True
 
     def release(self, points_world: np.ndarray, amount: float | None = None) -> int:
         """Lower the glass evidence of the voxels holding ``points_world`` ((N, 3), world frame) by
@@ -143,15 +156,19 @@ class VoxelMap:
     def _locate(self, win: "_Window", lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Window voxel indices -> (pool row, index in block), allocating the blocks they fall in."""
         b = self.config.block_voxels
-        ijk = win.unravel(lin)
-        blk = ijk // b
-        nb = np.array(win.shape) // b
-        blk_lin = np.ravel_multi_index(blk.T, nb)
-        present = np.flatnonzero(np.bincount(blk_lin, minlength=int(nb.prod())))
-        lut = np.full(int(nb.prod()), -1, np.int64)
-        keys = np.stack(np.unravel_index(present, nb), axis=1) + win.lo // b
+        nx, ny, nz = win.shape
+        rest, k = np.divmod(lin.astype(np.int32), np.int32(nz))
+        i, j = np.divmod(rest, ny)
+        bi, li = np.divmod(i, b)
+        bj, lj = np.divmod(j, b)
+        bk, lk = np.divmod(k, b)
+        _, nby, nbz = win.blocks
+        blk_lin = (bi * nby + bj) * nbz + bk
+        present = np.flatnonzero(np.bincount(blk_lin, minlength=int(np.prod(win.blocks))))
+        lut = np.full(int(np.prod(win.blocks)), -1, np.int64)
+        keys = np.stack(np.unravel_index(present, win.blocks), axis=1) + win.lo // b
         lut[present] = [self._slot(tuple(k)) for k in keys.tolist()]
-        return lut[blk_lin], _local(ijk % b, b)
+        return lut[blk_lin], (li * b + lj) * b + lk
 
     def _slot(self, key: tuple[int, int, int]) -> int:
         slot = self._slots.get(key)
@@ -278,54 +295,76 @@ class VoxelMap:
 
 
 class _Window:
-    """Block-aligned dense voxel box covering one frame, for O(N) deduplication by scatter."""
+    """Block-aligned dense voxel box covering one frame, for O(N) deduplication by scatter.
+
+    Voxels are indexed row-major over the window (int32: a window spans far fewer than 2^31 voxels).
+    """
 
     def __init__(self, lo_m: np.ndarray, hi_m: np.ndarray, res: float, b: int):
-        self.res = res
-        # One voxel of margin: a ray sample recomputed as origin + delta * t can round across a face.
+        self.res, self.b = res, b
+        # One voxel of margin: every ray sample, endpoints included, lies at least a voxel inside.
         self.lo = (np.floor(lo_m / res).astype(np.int64) - 1) // b * b
         hi = (np.floor(hi_m / res).astype(np.int64) + 1) // b * b + b
         self.shape = tuple(int(s) for s in hi - self.lo)
+        self.blocks = tuple(s // b for s in self.shape)
         self.size = int(np.prod(self.shape))
+        if self.size >= 2 ** 31:
+            raise InputError(f"one frame spans {self.shape} voxels; voxel.max_range_m bounds it")
 
     def linear(self, points_m: np.ndarray, coarse: int = 1) -> np.ndarray:
         """Linear index of each point's voxel, or of its cell on a lattice ``coarse`` voxels wide."""
         ijk = (np.floor(points_m / self.res).astype(np.int64) - self.lo) // coarse
-        return np.ravel_multi_index(ijk.T, self._shape(coarse))
+        return np.ravel_multi_index(ijk.T, self.lattice(coarse))
 
-    def _shape(self, coarse: int) -> tuple[int, ...]:
+    def lattice(self, coarse: int) -> tuple[int, ...]:
         return tuple(-(-n // coarse) for n in self.shape)
 
-    def ray_voxels(self, origin_m: np.ndarray, ends_m: np.ndarray, step_voxels: float, t0: float = 0.0,
-                   t1: float = 1.0) -> np.ndarray:
-        """Linear indices of samples every ``step_voxels`` voxels along the part [t0, t1] (fractions of
-        the length, both ends included) of each ray from ``origin_m`` to ``ends_m`` (R, 3); computed in
-        voxel units, float32, one axis at a time."""
+    def ray_voxels(self, origin_m: np.ndarray, ends_m: np.ndarray, step_voxels: float,
+                   t0: np.ndarray | float = 0.0, t1: np.ndarray | float = 1.0) -> np.ndarray:
+        """Linear indices (int32) of samples every ``step_voxels`` voxels along the part [t0, t1]
+        (fractions of the length, both ends included; scalars or one per ray) of each ray from
+        ``origin_m`` to ``ends_m`` (R, 3); computed in window voxel units, float32, one axis at a time."""
         start = (origin_m / self.res - self.lo).astype(np.float32)  # (3,) in window voxel units
-        delta = (ends_m / self.res - self.lo).astype(np.float32) - start  # (R, 3)
-        length = np.sqrt(np.einsum("ij,ij->i", delta, delta))
-        count = (length * np.float32(t1 - t0) / np.float32(step_voxels)).astype(np.int64) + 2
-        ray = np.repeat(np.arange(len(ends_m), dtype=np.int32), count)
-        k = np.arange(int(count.sum()), dtype=np.int32) - np.repeat((np.cumsum(count) - count).astype(np.int32), count)
-        # Sample k at t0 + k * step along the ray, clamped to t1.
+        delta = np.ascontiguousarray(((ends_m / self.res - self.lo).astype(np.float32) - start).T)  # (3, R)
+        t0 = np.broadcast_to(np.float32(t0), (len(ends_m),))
+        t1 = np.broadcast_to(np.float32(t1), (len(ends_m),))
+        length = np.sqrt(np.einsum("ij,ij->j", delta, delta))
+        count = (length * (t1 - t0) / np.float32(step_voxels)).astype(np.int32) + 2
         step_t = np.float32(step_voxels) / np.maximum(length, np.float32(1e-6))
-        t = np.minimum(np.float32(t0) + k * step_t[ray], np.float32(t1))
-        lin = np.zeros(len(t), np.int64)
+        # Sample k of a ray at t0 + k * step, clamped to t1 (np.repeat spreads per-ray values to samples).
+        first = np.cumsum(count, dtype=np.int32) - count
+        t = np.arange(int(count.sum()), dtype=np.float32)
+        t -= np.repeat(first.astype(np.float32) - t0 / step_t, count)
+        t *= np.repeat(step_t, count)
+        np.minimum(t, np.repeat(t1, count), out=t)
+        lin = None
         for axis in range(3):
-            idx = np.floor(start[axis] + delta[ray, axis] * t).astype(np.int64)
-            np.clip(idx, 0, self.shape[axis] - 1, out=idx)  # float32 rounding at the window's faces
-            lin = lin * self.shape[axis] + idx
+            # Samples lie inside the window (one voxel of margin), so truncation is the floor.
+            x = np.repeat(delta[axis], count)
+            x *= t
+            x += start[axis]
+            idx = x.astype(np.int32)
+            if lin is None:
+                lin = idx
+            else:
+                lin *= np.int32(self.shape[axis])
+                lin += idx
         return lin
-
-    def unravel(self, lin: np.ndarray) -> np.ndarray:
-        return np.stack(np.unravel_index(lin, self.shape), axis=1)
 
     def first_per_voxel(self, lin: np.ndarray, coarse: int = 1) -> np.ndarray:
         """Indices into ``lin`` (from ``linear(..., coarse)``) that pick one entry per distinct cell."""
-        owner = np.empty(int(np.prod(self._shape(coarse))), np.int64)  # only cells written below are read
+        owner = np.empty(int(np.prod(self.lattice(coarse))), np.int64)  # only cells written below are read
         idx = np.arange(len(lin))
         owner[lin] = idx
         return np.flatnonzero(owner[lin] == idx)
+
+
+def _flatnonzero_sparse(flags: np.ndarray) -> np.ndarray:
+    """``np.flatnonzero`` of a uint8 array whose length is a multiple of 8, mostly zeros: finds the
+    nonzero 8-byte words first."""
+    words = np.flatnonzero(flags.view(np.uint64))
+    sub = np.nonzero(flags.reshape(-1, 8)[words])
+    return words[sub[0]] * 8 + sub[1]
 
 
 def _points(a, name: str) -> np.ndarray:
