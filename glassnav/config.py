@@ -185,10 +185,16 @@ class GlassPointsConfig:
     # more than see_through_margin_m past the plane (else d_r is the surface depth sees, not glass).
     see_through_margin_m: float = 0.10
     min_see_through_share: float = 0.5
+    # Without a usable d_r, place each part of the mask on the vertical plane of its frame
+    # (glass_points.framed_panes), out to framed_max_range_m; the frame's depth counts from
+    # frame_min_height_m (world z: above the floor) to the grid's max_height_m.
+    framed_panes: bool = True
+    framed_max_range_m: float = 4.5
+    frame_min_height_m: float = 0.15
 
     def validate(self) -> None:
         _positive(self, "pixel_stride", "min_frame_points", "plane_inlier_m", "plane_consistency_m",
-                  "see_through_margin_m")
+                  "see_through_margin_m", "framed_max_range_m")
         if not 0.0 <= self.min_see_through_share <= 1.0:
             raise ConfigError(f"glass_points.min_see_through_share must be in [0, 1], got {self.min_see_through_share}")
 
@@ -262,6 +268,10 @@ class TrackerConfig:
     process_sigma_d_m: float = 0.0005
     gate_chi2: float = 13.82  # chi-square, 2 dof, 99.9 %: a 99 % gate drops one pane-frame in fifty
     max_extent_gap_m: float = 0.5  # a measurement this far past a track's ends along the line is another pane
+    # Glass pixels that this frame's radar range did not place go on the confirmed pane their ray
+    # crosses (up to max_extent_gap_m past its ends), where depth sees past it: the pane grows where
+    # the segmenter sees glass the radar never faced (an end of a long pane seen at a grazing angle).
+    extend_with_mask: bool = True
     # lifecycle
     confirm_hits: int = 3  # N
     delete_misses: int = 10  # M, consecutive frames in view and unseen

@@ -21,11 +21,11 @@ from glassnav.config import GlassnavConfig
 from glassnav.costmap import costmap_from_grid
 from glassnav.errors import ConfigError, InputError, ModelError
 from glassnav.geometry import as_world_from_base, depth_points_world, segment_points, transform_points
-from glassnav.glass_points import Plane, glass_points
+from glassnav.glass_points import Plane, glass_points, points_on_tracked_panes
 from glassnav.grid import OccupancyGrid, RadarBeam
 from glassnav.gridmap import GridMap
 from glassnav.inputs import check_rgb, depth_to_metres
-from glassnav.prior import prior_range, radar_prior
+from glassnav.prior import prior_range, radar_prior, radar_roi
 from glassnav.scan import ScanExtractor
 from glassnav.viz import NullVisualizer
 from glassnav.voxel_map import VoxelMap
@@ -140,13 +140,17 @@ class GlassCostmap:
 
         world_from_camera = world_from_base @ self._base_from_camera
         glass = glass_points(mask.astype(np.uint8), depth_m, range_m, cfg.camera, self._camera_from_radar,
-                             cfg.glass_points)
+                             cfg.glass_points, world_from_camera,
+                             (cfg.glass_points.frame_min_height_m, cfg.grid.max_height_m),
+                             self._beam_box(range_m))
         points_world = transform_points(world_from_camera, glass.points_camera.astype(np.float64))
         clock.lap("glass_points")
 
         beam = self._beam(world_from_camera, detection)
         normal_xy = None
-        if glass.plane is not None:
+        if glass.panes:  # framed panes: each part its own (vertical) normal
+            normal_xy = (glass.normals_camera() @ world_from_camera[:3, :3].T)[:, :2]
+        elif glass.plane is not None:
             normal_xy = (world_from_camera[:3, :3] @ glass.plane.normal)[:2]
             normal_xy = normal_xy if np.hypot(*normal_xy) > 0.5 else None  # a pane far from vertical
         scan = self._scan.extract(depth_m, world_from_camera)
@@ -155,6 +159,9 @@ class GlassCostmap:
         # Everything that changes the costmap's state happens under the lock, so that a planner thread
         # reading a snapshot (grid_map, occupancy, costmap, export) sees whole frames only.
         with self._lock:
+            if self.tracker is not None and cfg.tracker.extend_with_mask:
+                points_world, normal_xy = self._extend_tracked(mask, depth_m, world_from_camera, glass,
+                                                               points_world, normal_xy)
             tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
             if self.tracker is not None:
                 tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
@@ -244,6 +251,32 @@ class GlassCostmap:
                   for t in self.tracker.removed if t.status == "released" for shift in (-1.0, 0.0, 1.0)]
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
+
+    def _extend_tracked(self, mask, depth_m, world_from_camera, glass, points_world, normal_xy):
+        """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
+        panes (glass_points.points_on_tracked_panes), with per-point normals when any were added."""
+        confirmed = self.tracker.confirmed()
+        if not confirmed or not mask.any():
+            return points_world, normal_xy
+        cfg = self.config
+        panes = [(t.theta_rad, t.d_m, float(t.extent[0]), float(t.extent[1])) for t in confirmed]
+        extra, which = points_on_tracked_panes(mask, depth_m, cfg.camera, cfg.glass_points, world_from_camera, panes,
+                                               glass.points_camera, cfg.tracker.max_extent_gap_m,
+                                               cfg.grid.obstacle_max_range_m)
+        if not len(extra):
+            return points_world, normal_xy
+        theta = np.array([p[0] for p in panes])[which]
+        own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
+        normals = np.concatenate([own, np.column_stack([np.cos(theta), np.sin(theta)])])
+        return np.concatenate([points_world, extra]), normals
+
+    def _beam_box(self, range_m: float | None) -> tuple[int, int, int, int] | None:
+        """The radar's field of view in the image at ``range_m``, as the prior draws it."""
+        if range_m is None:
+            return None
+        cfg = self.config
+        return radar_roi(cfg.camera, self._camera_from_radar, range_m, cfg.prior.beamwidth_deg or cfg.radar.beamwidth_deg,
+                         cfg.prior.mode)
 
     def _check_extent(self, scan, points_world: np.ndarray, world_from_base: np.ndarray) -> None:
         """Refuse a frame that would stretch the 2D map past ``grid.max_map_cells`` (a pose glitch)."""

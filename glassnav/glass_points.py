@@ -3,6 +3,13 @@
 The pane is the plane perpendicular to the radar boresight at d_r, unless the valid depth around the
 mask (the window or door frame) fits a plane that agrees with d_r; then that plane is used, which gets
 the pane's orientation right when the robot does not face it squarely.
+
+Without a usable d_r (no reflector, one beyond ``framed_max_range_m``, or the radar's echo is the
+surface depth sees: a pane at the side of the image, out of the beam) each connected part of the mask may still be placed, by
+:func:`framed_panes`: panes stand vertical in frames (posts, sills, walls around a window, door
+frames), so the valid depth in a ring around the part, within the obstacle height band, fits the
+pane's vertical plane as a line in the horizontal plane. The part is kept only where depth sees past
+that plane, as at d_r.
 """
 
 from __future__ import annotations
@@ -28,7 +35,14 @@ class Plane:
 @dataclass(frozen=True)
 class GlassPoints:
     points_camera: np.ndarray  # (N, 3) float32, camera frame
-    plane: Plane | None
+    plane: Plane | None  # the (first) pane's plane
+    panes: tuple["GlassPoints", ...] = ()  # framed panes: each part's points and plane
+
+    def normals_camera(self) -> np.ndarray | None:
+        """(N, 3) pane normal of every point (camera frame), or None when there is no plane."""
+        if self.panes:
+            return np.concatenate([np.broadcast_to(p.plane.normal, (len(p.points_camera), 3)) for p in self.panes])
+        return None if self.plane is None else np.broadcast_to(self.plane.normal, (len(self.points_camera), 3))
 
 
 EMPTY = GlassPoints(np.zeros((0, 3), np.float32), None)
@@ -60,13 +74,18 @@ def fit_plane_ransac(points: np.ndarray, inlier_m: float, rng: np.random.Generat
     if not ok.any():
         return None
     normals, a = normals[ok] / norms[ok, None], a[ok]
-    offsets = np.einsum("ij,ij->i", normals, a)
+    return _refine_best(points, normals, np.einsum("ij,ij->i", normals, a), inlier_m)
+
+
+def _refine_best(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
+                 inlier_m: float) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """The hypothesis (rows of ``normals``, ``offsets``) with the most inliers, refined by least
+    squares on them: (normal, offset, inliers), or None with fewer inliers than the dimension."""
     residuals = np.abs(points @ normals.T - offsets)  # (N, K)
     best = int(np.argmax((residuals < inlier_m).sum(axis=0)))
     inliers = residuals[:, best] < inlier_m
-    if inliers.sum() < 3:
+    if inliers.sum() < points.shape[1]:
         return None
-    # Least-squares refinement on the inliers.
     p = points[inliers]
     centroid = p.mean(axis=0)
     normal = np.linalg.svd(p - centroid, full_matrices=False)[2][-1]
@@ -110,9 +129,35 @@ def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, ref
 
 
 def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, camera: CameraConfig,
-                 camera_from_radar: np.ndarray, config: GlassPointsConfig) -> GlassPoints:
-    """Back-project every ``pixel_stride``-th glass pixel of ``mask`` (H, W) onto the pane plane."""
-    if range_m is None or not mask.any():
+                 camera_from_radar: np.ndarray, config: GlassPointsConfig,
+                 world_from_camera: np.ndarray | None = None,
+                 height_band_m: tuple[float, float] | None = None,
+                 beam_box_px: tuple[int, int, int, int] | None = None) -> GlassPoints:
+    """Back-project every ``pixel_stride``-th glass pixel of ``mask`` (H, W) onto the pane plane: the
+    plane at d_r, or where that fails and ``world_from_camera`` and ``height_band_m`` (world z, metres)
+    are given and ``config.framed_panes`` is on, the planes of :func:`framed_panes`.
+
+    At d_r: whether d_r is a pane's range is judged on the mask pixels inside ``beam_box_px`` (the
+    radar's field of view in the image, (u0, v0, u1, v1) end-exclusive; None: the whole mask), where
+    the echo comes from; mask pixels whose depth ends in front of the plane are dropped (the camera
+    sees an opaque surface there, nearer than the pane)."""
+    if not mask.any():
+        return EMPTY
+    radar = _radar_points(mask, depth_m, range_m, camera, camera_from_radar, config, beam_box_px)
+    # A reflector beyond framed_max_range_m places no glass within reach of the map.
+    near = radar is not EMPTY and range_m <= config.framed_max_range_m
+    if near or not config.framed_panes or world_from_camera is None or height_band_m is None:
+        return radar
+    panes = framed_panes(mask, depth_m, camera, config, world_from_camera, height_band_m)
+    if not panes:
+        return radar
+    return GlassPoints(np.concatenate([p.points_camera for p in panes]), panes[0].plane, tuple(panes))
+
+
+def _radar_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, camera: CameraConfig,
+                  camera_from_radar: np.ndarray, config: GlassPointsConfig,
+                  beam_box_px: tuple[int, int, int, int] | None) -> GlassPoints:
+    if range_m is None:
         return EMPTY
     plane = boresight_plane(camera_from_radar, range_m)
     if config.plane_fit:
@@ -125,12 +170,24 @@ def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, c
     scale = plane.offset_m / denom[ok]
     keep = scale > 0
     points = rays[ok][keep] * scale[keep, None]
-    if not _sees_through(depth_m[::step, ::step][v, u][ok][keep], points[:, 2], config):
+    seen = depth_m[::step, ::step][v, u][ok][keep]
+    if beam_box_px is not None:
+        u0, v0, u1, v1 = beam_box_px
+        uu, vv = u[ok][keep] * step, v[ok][keep] * step
+        in_beam = (uu >= u0) & (uu < u1) & (vv >= v0) & (vv < v1)
+        if not _sees_through(seen[in_beam], points[in_beam, 2], config):
+            return EMPTY
+    elif not _sees_through(seen, points[:, 2], config):
         return EMPTY
-    return GlassPoints(points.astype(np.float32), plane)
+    with np.errstate(invalid="ignore"):
+        behind = ~(seen > 0) | (seen >= points[:, 2] - config.see_through_margin_m)
+    if not behind.any():
+        return EMPTY
+    return GlassPoints(points[behind].astype(np.float32), plane)
 
 
-def _sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPointsConfig) -> bool:
+def _sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPointsConfig,
+                  empty_passes: bool = True) -> bool:
     """Does depth look past the plane at d_r over the mask? Glass is where it does (or reads nothing).
 
     When most glass pixels with valid depth end at or before the plane, the radar's echo comes from
@@ -139,6 +196,129 @@ def _sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPoint
     """
     valid = depth_m > 0
     if valid.sum() < config.min_frame_points:
-        return True
+        return empty_passes
     past = depth_m[valid] > plane_z_m[valid] + config.see_through_margin_m
     return float(past.mean()) >= config.min_see_through_share
+
+
+def fit_line_ransac(xy: np.ndarray, inlier_m: float, rng: np.random.Generator,
+                    iterations: int = 64) -> tuple[np.ndarray, float, np.ndarray] | None:
+    """RANSAC line fit of (N, 2) points, all hypotheses scored at once: (unit normal, offset, inliers)
+    with normal . p = offset on the line; refined by least squares on the inliers."""
+    n = len(xy)
+    if n < 2:
+        return None
+    idx = rng.integers(0, n, size=(iterations, 2))
+    d = xy[idx[:, 1]] - xy[idx[:, 0]]
+    norms = np.hypot(d[:, 0], d[:, 1])
+    ok = norms > 1e-6
+    if not ok.any():
+        return None
+    normals = np.stack([-d[ok, 1], d[ok, 0]], axis=1) / norms[ok, None]
+    return _refine_best(xy, normals, np.einsum("ij,ij->i", normals, xy[idx[ok, 0]]), inlier_m)
+
+
+def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, config: GlassPointsConfig,
+                 world_from_camera: np.ndarray, height_band_m: tuple[float, float]) -> list[GlassPoints]:
+    """Each connected part of ``mask`` (on the ``pixel_stride`` grid) on the vertical plane fitted to
+    the valid depth in a ring around it within ``height_band_m`` (world z), when depth sees past it."""
+    step = config.pixel_stride
+    mask_s = np.ascontiguousarray(mask[::step, ::step]).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask_s, connectivity=8)
+    d = depth_m[::step, ::step]
+    r = math.ceil(config.ring_px / step)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
+    rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
+    # Horizontal axes in the camera frame: world x and y.
+    ex, ey = rotation[0], rotation[1]
+    rng = np.random.default_rng(0)
+    panes = []
+    for label in range(1, count):
+        x0, y0, w, h, area = stats[label]
+        if area < config.min_frame_points:
+            continue
+        # The part's box with the ring around it.
+        u0, v0 = max(0, x0 - r), max(0, y0 - r)
+        u1, v1 = min(mask_s.shape[1], x0 + w + r), min(mask_s.shape[0], y0 + h + r)
+        part = (labels[v0:v1, u0:u1] == label).astype(np.uint8)
+        dd = d[v0:v1, u0:u1]
+        with np.errstate(invalid="ignore"):
+            ring = cv2.dilate(part, kernel).astype(bool) & ~part.astype(bool) & (dd > 0)
+        v, u = np.nonzero(ring)
+        if len(u) < config.min_frame_points:
+            continue
+        points = pixel_rays(camera, (u + u0) * step, (v + v0) * step) * dd[v, u].astype(np.float64)[:, None]
+        z_world = points @ rotation[2] + origin[2]
+        points = points[(z_world >= height_band_m[0]) & (z_world <= height_band_m[1])]
+        if len(points) < config.min_frame_points:
+            continue
+        xy = np.stack([points @ ex, points @ ey], axis=1)  # world-aligned horizontal coordinates
+        fit = fit_line_ransac(xy, config.plane_inlier_m, rng)
+        if fit is None or fit[2].sum() < config.min_frame_points:
+            continue
+        n2, offset, _ = fit
+        normal = n2[0] * ex + n2[1] * ey  # camera frame, horizontal in the world
+        if offset < 0:
+            normal, offset = -normal, -offset
+        pv, pu = np.nonzero(part)
+        rays = pixel_rays(camera, (pu + u0) * step, (pv + v0) * step)
+        denom = rays @ normal
+        ok = denom > 1e-6
+        scale = offset / denom[ok]
+        keep = (scale > 0) & (scale <= config.framed_max_range_m)
+        if keep.sum() < config.min_frame_points:
+            continue
+        pane_points = rays[ok][keep] * scale[keep, None]
+        seen = dd[pv, pu][ok][keep]
+        if not _sees_through(seen, pane_points[:, 2], config, empty_passes=False):
+            continue
+        panes.append(GlassPoints(pane_points.astype(np.float32), Plane(normal, float(offset), "framed")))
+    return panes
+
+
+def points_on_tracked_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig,
+                            config: GlassPointsConfig, world_from_camera: np.ndarray, panes: list[tuple],
+                            placed_camera: np.ndarray, reach_m: float, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Glass pixels this frame left unplaced, on the tracked panes their rays cross.
+
+    panes: (theta_rad, d_m, s0_m, s1_m) of each confirmed vertical pane, world frame (the tracker's
+    n(theta) . xy = d, extent s along t(theta)). Each ``pixel_stride``-th mask pixel not already in
+    ``placed_camera`` ((N, 3) camera frame) goes on the nearest pane its ray crosses within ``reach_m``
+    past the pane's ends and ``max_range_m`` of the camera, where depth sees past the pane or reads
+    nothing. Returns the points (M, 3) in the world frame and the index of each one's pane (M,).
+    """
+    step = config.pixel_stride
+    free = mask[::step, ::step].astype(bool)
+    if len(placed_camera):
+        z = placed_camera[:, 2]
+        u = np.rint((placed_camera[:, 0] / z * camera.fx + camera.cx) / step).astype(np.int64)
+        v = np.rint((placed_camera[:, 1] / z * camera.fy + camera.cy) / step).astype(np.int64)
+        ok = (u >= 0) & (u < free.shape[1]) & (v >= 0) & (v < free.shape[0])
+        free[v[ok], u[ok]] = False
+    v, u = np.nonzero(free)
+    if not len(u) or not panes:
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    rays_camera = pixel_rays(camera, u * step, v * step)
+    rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
+    rays = rays_camera @ rotation.T  # world directions, camera z = 1
+    seen = depth_m[::step, ::step][v, u]
+    best_t = np.full(len(u), np.inf)
+    best_pane = np.full(len(u), -1, np.int64)
+    ray_len = np.linalg.norm(rays_camera, axis=1)
+    for k, (theta, d, s0, s1) in enumerate(panes):
+        n = np.array([math.cos(theta), math.sin(theta)])
+        t_dir = np.array([-math.sin(theta), math.cos(theta)])
+        denom = rays[:, :2] @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (d - origin[:2] @ n) / denom  # camera z-depth of the crossing
+        xy = origin[:2] + t[:, None] * rays[:, :2]
+        s = xy @ t_dir
+        with np.errstate(invalid="ignore"):
+            ok = (np.abs(denom) > 1e-6) & (t > 0) & (t * ray_len <= max_range_m)
+            ok &= (s >= s0 - reach_m) & (s <= s1 + reach_m)
+            ok &= ~(seen > 0) | (seen > t + config.see_through_margin_m)
+            ok &= t < best_t
+        best_t[ok], best_pane[ok] = t[ok], k
+    hit = best_pane >= 0
+    points = origin + best_t[hit, None] * rays[hit]
+    return points, best_pane[hit]

@@ -80,3 +80,82 @@ def test_no_range_or_empty_mask_gives_no_points():
     depth = np.zeros((CAM.height, CAM.width), np.float32)
     assert len(glass_points(_mask(), depth, None, CAM, np.eye(4), GlassPointsConfig()).points_camera) == 0
     assert len(glass_points(_mask() * 0, depth, 2.0, CAM, np.eye(4), GlassPointsConfig()).points_camera) == 0
+
+
+def test_mask_pixels_whose_depth_ends_in_front_of_the_pane_are_dropped():
+    depth = np.full((CAM.height, CAM.width), 5.0, np.float32)  # the room behind the pane at 2.5 m
+    depth[180:300, 260:300] = 1.0  # a person in front of the pane, inside the mask
+    result = glass_points(_mask(), depth, 2.5, CAM, np.eye(4), GlassPointsConfig(plane_fit=False))
+    u = result.points_camera[:, 0] / result.points_camera[:, 2] * CAM.fx + CAM.cx
+    assert len(result.points_camera) == (120 // 4) * (80 // 4)
+    assert u.min() >= 300 - 1e-3
+    assert result.points_camera[:, 2] == pytest.approx(2.5, abs=1e-5)
+
+
+def test_whether_d_r_is_a_pane_is_judged_inside_the_radar_beam():
+    depth = np.full((CAM.height, CAM.width), 2.5, np.float32)  # the wall the radar sees at d_r ...
+    depth[200:280, 300:340] = 6.0  # ... except through a pane in the beam
+    mask = _mask(100, 400, 100, 540)  # the segmenter's mask spills far beyond the pane
+    whole = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(plane_fit=False))
+    beam = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(plane_fit=False),
+                        beam_box_px=(290, 190, 350, 290))
+    assert len(whole.points_camera) == 0  # most of the mask sees the wall: d_r looks like the wall
+    assert len(beam.points_camera) > 0 and beam.plane.source == "boresight"
+
+
+# A camera 1 m above the floor looking along world x (camera x = -world y, camera y = -world z).
+WORLD_FROM_CAMERA = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]], float)
+
+
+def test_a_pane_out_of_the_radar_beam_is_placed_on_the_plane_of_its_frame():
+    # A window wall at 40 degrees to the view, 2.5 m ahead on the axis; the pane in it sees 8 m through.
+    depth, normal = _tilted_depth(40.0, 2.5)
+    mask = _mask(150, 330, 120, 300)
+    depth[mask.astype(bool)] = 8.0
+    config = GlassPointsConfig()
+    result = glass_points(mask, depth, None, CAM, np.eye(4), config, WORLD_FROM_CAMERA, (0.15, 1.8))
+    assert result.plane.source == "framed" and len(result.panes) == 1
+    assert abs(result.plane.normal @ normal) == pytest.approx(1.0, abs=1e-3)
+    residual = result.points_camera @ normal - normal[2] * 2.5
+    assert np.abs(residual).max() < 0.02
+    assert len(result.points_camera) == (180 // 4) * (180 // 4)
+    assert result.normals_camera().shape == (len(result.points_camera), 3)
+    # Without the pose (or with framed_panes off) there is nothing to place the pane with.
+    assert len(glass_points(mask, depth, None, CAM, np.eye(4), config).points_camera) == 0
+    off = GlassPointsConfig(framed_panes=False)
+    assert len(glass_points(mask, depth, None, CAM, np.eye(4), off, WORLD_FROM_CAMERA, (0.15, 1.8)).points_camera) == 0
+
+
+def test_a_framed_part_that_depth_does_not_see_through_is_not_glass():
+    depth, _ = _tilted_depth(40.0, 2.5)  # the mask lies on the wall itself: a false detection
+    result = glass_points(_mask(150, 330, 120, 300), depth, None, CAM, np.eye(4), GlassPointsConfig(),
+                          WORLD_FROM_CAMERA, (0.15, 1.8))
+    assert len(result.points_camera) == 0
+
+
+def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
+    from glassnav.glass_points import points_on_tracked_panes
+
+    # A tracked pane at world x = 3 m (theta 0: n = (1, 0), d = 3), known for y in [-0.5, 0.5] (s = y).
+    panes = [(0.0, 3.0, -0.5, 0.5)]
+    depth = np.full((CAM.height, CAM.width), 8.0, np.float32)  # depth sees through it
+    mask = np.ones((CAM.height, CAM.width), np.uint8)
+    config = GlassPointsConfig()
+    world, which = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes,
+                                           np.zeros((0, 3)), reach_m=0.5, max_range_m=4.5)
+    assert len(world) > 0 and (which == 0).all()
+    assert world[:, 0] == pytest.approx(3.0, abs=1e-9)
+    assert world[:, 1].min() >= -1.0 - 1e-9 and world[:, 1].max() <= 1.0 + 1e-9  # extent + reach
+    assert world[:, 1].min() < -0.9 and world[:, 1].max() > 0.9
+    # Pixels this frame already placed are left alone; so are those whose depth ends before the pane.
+    depth[:, : CAM.width // 2] = 2.0
+    half, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, np.zeros((0, 3)), 0.5, 4.5)
+    assert len(half) > 0 and (half[:, 1] <= 1e-9).all()  # camera x = -world y: only the right half remains
+    placed = WORLD_FROM_CAMERA[:3, :3].T @ (world.T - WORLD_FROM_CAMERA[:3, 3:4])
+    none, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
+                                      placed.T, 0.5, 4.5)
+    assert len(none) == 0
+    # Out of reach of the camera: nothing.
+    far, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
+                                     np.zeros((0, 3)), 0.5, 2.5)
+    assert len(far) == 0
