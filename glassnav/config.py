@@ -188,6 +188,8 @@ class GlassPointsConfig:
     # Without a usable d_r, place each part of the mask on the vertical plane of its frame
     # (glass_points.framed_panes), out to framed_max_range_m; the frame's depth counts from
     # frame_min_height_m (world z: above the floor) to the grid's max_height_m.
+    # d_r places only the connected parts of the mask that reach into the radar's field of view.
+    beam_parts_only: bool = True
     framed_panes: bool = True
     framed_max_range_m: float = 4.5
     frame_min_height_m: float = 0.15

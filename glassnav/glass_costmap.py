@@ -142,7 +142,7 @@ class GlassCostmap:
         glass = glass_points(mask.astype(np.uint8), depth_m, range_m, cfg.camera, self._camera_from_radar,
                              cfg.glass_points, world_from_camera,
                              (cfg.glass_points.frame_min_height_m, cfg.grid.max_height_m),
-                             self._beam_box(range_m))
+                             self._beam_box(range_m), self._tracked_planes(world_from_camera))
         points_world = transform_points(world_from_camera, glass.points_camera.astype(np.float64))
         clock.lap("glass_points")
 
@@ -269,6 +269,20 @@ class GlassCostmap:
         own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
         normals = np.concatenate([own, np.column_stack([np.cos(theta), np.sin(theta)])])
         return np.concatenate([points_world, extra]), normals
+
+    def _tracked_planes(self, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
+        """The confirmed panes (before this frame) as planes in the camera frame, normals away from it."""
+        if self.tracker is None:
+            return ()
+        rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
+        planes = []
+        for t in self.tracker.confirmed():
+            n_world = np.array([np.cos(t.theta_rad), np.sin(t.theta_rad), 0.0])
+            n, offset = rotation.T @ n_world, t.d_m - float(n_world @ origin)
+            if offset < 0:
+                n, offset = -n, -offset
+            planes.append(Plane(n, offset, "tracked"))
+        return tuple(planes)
 
     def _beam_box(self, range_m: float | None) -> tuple[int, int, int, int] | None:
         """The radar's field of view in the image at ``range_m``, as the prior draws it."""

@@ -93,8 +93,14 @@ def _refine_best(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
 
 
 def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, reference: Plane,
-                config: GlassPointsConfig, range_m: float, camera_from_radar: np.ndarray) -> Plane | None:
-    """Fit the pane's plane to valid depth in a ring around the mask; None if not consistent with d_r."""
+                config: GlassPointsConfig, range_m: float, camera_from_radar: np.ndarray,
+                up_camera: np.ndarray | None = None) -> Plane | None:
+    """Fit the pane's plane to valid depth in a ring around the mask; None if not consistent with d_r.
+
+    With ``up_camera`` (the world's up in the camera frame) the fit is made vertical: panes stand
+    upright, and a ring of floor and frame points tilts a free fit by degrees, which moves glass
+    tens of centimetres at the mask's top and bottom. The vertical plane keeps the fit's heading and
+    goes through its crossing with the boresight."""
     step = config.pixel_stride
     mask_s = np.ascontiguousarray(mask[::step, ::step])
     k = 2 * math.ceil(config.ring_px / step) + 1  # the ring, on the sampled grid
@@ -125,6 +131,12 @@ def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, ref
     crossing_m = (offset - float(normal @ origin)) / denom
     if abs(crossing_m - range_m) > config.plane_consistency_m:
         return None
+    if up_camera is not None:
+        horizontal = normal - float(normal @ up_camera) * up_camera
+        if np.linalg.norm(horizontal) < 1e-6:
+            return None
+        normal = horizontal / np.linalg.norm(horizontal)
+        offset = float(normal @ (origin + crossing_m * axis))
     return Plane(normal, offset, "frame")
 
 
@@ -132,36 +144,81 @@ def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, c
                  camera_from_radar: np.ndarray, config: GlassPointsConfig,
                  world_from_camera: np.ndarray | None = None,
                  height_band_m: tuple[float, float] | None = None,
-                 beam_box_px: tuple[int, int, int, int] | None = None) -> GlassPoints:
+                 beam_box_px: tuple[int, int, int, int] | None = None,
+                 tracked_planes: tuple[Plane, ...] = ()) -> GlassPoints:
     """Back-project every ``pixel_stride``-th glass pixel of ``mask`` (H, W) onto the pane plane: the
     plane at d_r, or where that fails and ``world_from_camera`` and ``height_band_m`` (world z, metres)
     are given and ``config.framed_panes`` is on, the planes of :func:`framed_panes`.
 
-    At d_r: whether d_r is a pane's range is judged on the mask pixels inside ``beam_box_px`` (the
-    radar's field of view in the image, (u0, v0, u1, v1) end-exclusive; None: the whole mask), where
-    the echo comes from; mask pixels whose depth ends in front of the plane are dropped (the camera
-    sees an opaque surface there, nearer than the pane)."""
+    At d_r: only the connected parts of the mask that reach into ``beam_box_px`` (the radar's field
+    of view in the image, (u0, v0, u1, v1) end-exclusive; None: the whole mask) are placed, the
+    others go to :func:`framed_panes`; whether d_r is a pane's range is judged on the mask pixels
+    inside the box, where the echo comes from; mask pixels whose depth ends in front of the plane are
+    dropped (the camera sees an opaque surface there, nearer than the pane). The pane at d_r is the
+    frame's fitted plane, else one of ``tracked_planes`` (camera frame) that meets the boresight
+    within ``plane_consistency_m`` of d_r, else the plane perpendicular to the boresight."""
     if not mask.any():
         return EMPTY
-    radar = _radar_points(mask, depth_m, range_m, camera, camera_from_radar, config, beam_box_px)
-    # A reflector beyond framed_max_range_m places no glass within reach of the map.
-    near = radar is not EMPTY and range_m <= config.framed_max_range_m
-    if near or not config.framed_panes or world_from_camera is None or height_band_m is None:
+    rest = None
+    if beam_box_px is not None and range_m is not None and config.beam_parts_only:
+        mask, rest = _split_by_beam(mask, beam_box_px, config.pixel_stride)
+    up = None if world_from_camera is None else np.asarray(world_from_camera, np.float64)[2, :3]
+    radar = _radar_points(mask, depth_m, range_m, camera, camera_from_radar, config, beam_box_px, tracked_planes, up)
+    framed = config.framed_panes and world_from_camera is not None and height_band_m is not None
+    if not framed:
         return radar
-    panes = framed_panes(mask, depth_m, camera, config, world_from_camera, height_band_m)
+    # A reflector beyond framed_max_range_m places no glass within reach of the map.
+    if radar is EMPTY or range_m > config.framed_max_range_m:
+        rest = mask if rest is None else mask | rest
+        radar = EMPTY
+    panes = framed_panes(rest, depth_m, camera, config, world_from_camera, height_band_m) if rest is not None else []
     if not panes:
         return radar
+    panes = ([radar] if radar is not EMPTY else []) + panes
     return GlassPoints(np.concatenate([p.points_camera for p in panes]), panes[0].plane, tuple(panes))
+
+
+def _tracked_at_range(planes: tuple[Plane, ...], camera_from_radar: np.ndarray, range_m: float,
+                      config: GlassPointsConfig) -> Plane | None:
+    """The plane among ``planes`` that meets the radar boresight nearest d_r, within
+    ``plane_consistency_m``; None if none does."""
+    origin, axis = camera_from_radar[:3, 3], camera_from_radar[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    best, best_err = None, config.plane_consistency_m
+    for plane in planes:
+        denom = float(plane.normal @ axis)
+        if abs(denom) <= 1e-6:
+            continue
+        err = abs((plane.offset_m - float(plane.normal @ origin)) / denom - range_m)
+        if err <= best_err:
+            best, best_err = plane, err
+    return best
+
+
+def _split_by_beam(mask: np.ndarray, beam_box_px: tuple[int, int, int, int], step: int) -> tuple[np.ndarray, np.ndarray]:
+    """(parts of ``mask`` that reach into the beam's box, the other parts), as full-size uint8 masks;
+    connected parts are found on the ``step`` grid."""
+    mask_s = np.ascontiguousarray(mask[::step, ::step]).astype(np.uint8)
+    _, labels = cv2.connectedComponents(mask_s, connectivity=8)
+    u0, v0, u1, v1 = beam_box_px
+    seen = np.unique(labels[-(-v0 // step):-(-v1 // step), -(-u0 // step):-(-u1 // step)])
+    inside_s = np.isin(labels, seen[seen > 0])
+    inside = np.zeros_like(mask, dtype=np.uint8)
+    inside[::step, ::step] = inside_s
+    outside = np.zeros_like(inside)
+    outside[::step, ::step] = mask_s.astype(bool) & ~inside_s
+    return inside, outside
 
 
 def _radar_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, camera: CameraConfig,
                   camera_from_radar: np.ndarray, config: GlassPointsConfig,
-                  beam_box_px: tuple[int, int, int, int] | None) -> GlassPoints:
+                  beam_box_px: tuple[int, int, int, int] | None, tracked_planes: tuple[Plane, ...] = (),
+                  up_camera: np.ndarray | None = None) -> GlassPoints:
     if range_m is None:
         return EMPTY
     plane = boresight_plane(camera_from_radar, range_m)
-    if config.plane_fit:
-        plane = frame_plane(mask, depth_m, camera, plane, config, range_m, camera_from_radar) or plane
+    fitted = (frame_plane(mask, depth_m, camera, plane, config, range_m, camera_from_radar, up_camera)
+              if config.plane_fit else None)
+    plane = fitted or _tracked_at_range(tracked_planes, camera_from_radar, range_m, config) or plane
     step = config.pixel_stride
     v, u = np.nonzero(mask[::step, ::step])
     rays = pixel_rays(camera, u * step, v * step)

@@ -2,7 +2,8 @@
 
 Preprocessing follows the weights' card: colour order, scale, mean/std, and an input size that the
 image is resized to keeping its aspect ratio, each side a multiple of 32 (the radar prior with
-nearest-neighbour). Logits are resized back to the image, passed through a sigmoid and thresholded.
+nearest-neighbour). Logits are resized back to the image and thresholded at the logit of the
+probability threshold (the same mask as a sigmoid then the threshold, without the sigmoid).
 Two backends run the same graph: PyTorch, and ONNX Runtime on a file from ``export_onnx``.
 """
 
@@ -119,7 +120,15 @@ class Segmenter:
         return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
 
     def __call__(self, rgb: np.ndarray, radar_prior: np.ndarray) -> np.ndarray:
-        return self.probabilities(rgb, radar_prior) >= self.config.threshold
+        # sigmoid(x) >= t exactly where x >= log(t / (1 - t)): the mask needs no sigmoid.
+        logits = self.logits(*self.preprocess(rgb, radar_prior))
+        logits = cv2.resize(logits, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+        t = self.config.threshold
+        if t <= 0.0:
+            return np.ones(logits.shape, bool)
+        if t >= 1.0:
+            return np.zeros(logits.shape, bool)
+        return logits >= np.float32(math.log(t / (1.0 - t)))
 
 
 def _card_for(path: Path, model, load_card) -> dict:

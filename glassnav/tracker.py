@@ -108,13 +108,16 @@ def measure_planes(points_world: np.ndarray, sensor_xy, config: TrackerConfig | 
             # Refit as a line in (x, y), twice: RANSAC's 3D inliers of a tilted plane are not the pane's.
             inl = idx
             for _ in range(2):
+                if len(inl) < 2:  # the refit lost its inliers: no line
+                    break
                 theta, d = _line_through(pts[inl, :2], theta)
                 dist = np.abs(pts[:, :2] @ normal(theta) - d)
                 inl = np.flatnonzero(dist <= cfg.ransac_threshold_m)
-            keep = dist > cfg.ransac_threshold_m
-            meas = _measurement(pts[inl], is_glass[inl], theta, sensor_xy, cfg)
-            if meas is not None:
-                out.append(meas)
+            if len(inl) >= 2:
+                keep = dist > cfg.ransac_threshold_m
+                meas = _measurement(pts[inl], is_glass[inl], theta, sensor_xy, cfg)
+                if meas is not None:
+                    out.append(meas)
         if keep.all():
             break
         pts, is_glass = pts[keep], is_glass[keep]
@@ -124,8 +127,12 @@ def measure_planes(points_world: np.ndarray, sensor_xy, config: TrackerConfig | 
 def _line_through(xy: np.ndarray, theta_hint: float) -> tuple[float, float]:
     """Total least squares line n . x = d through (K, 2) points; normal chosen near theta_hint."""
     c = xy.mean(axis=0)
-    w, v = np.linalg.eigh(np.cov((xy - c).T))
-    n = v[:, 0]  # smallest eigenvalue: across the line
+    dx, dy = (xy - c).T
+    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+    # The scatter matrix's major axis (the line's direction) is at 0.5 atan2(2 sxy, sxx - syy);
+    # the normal is perpendicular to it (the smallest eigenvalue, closed form for 2 x 2).
+    along = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    n = np.array([-math.sin(along), math.cos(along)])
     if n @ normal(theta_hint) < 0:
         n = -n
     return math.atan2(n[1], n[0]), float(n @ c)

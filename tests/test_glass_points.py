@@ -159,3 +159,53 @@ def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
     far, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
                                      np.zeros((0, 3)), 0.5, 2.5)
     assert len(far) == 0
+
+
+def test_only_mask_parts_reaching_into_the_radar_beam_are_placed_at_d_r():
+    depth = np.full((CAM.height, CAM.width), 8.0, np.float32)
+    mask = _mask(200, 280, 280, 360) | _mask(40, 100, 20, 100)  # a pane in the beam, a blob far from it
+    result = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(plane_fit=False),
+                          beam_box_px=(270, 190, 370, 290))
+    u = result.points_camera[:, 0] / result.points_camera[:, 2] * CAM.fx + CAM.cx
+    assert len(result.points_camera) == (80 // 4) * (80 // 4) and u.min() >= 280 - 1e-3
+    everything = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(plane_fit=False, beam_parts_only=False),
+                              beam_box_px=(270, 190, 370, 290))
+    assert len(everything.points_camera) == len(result.points_camera) + (60 // 4) * (80 // 4)
+
+
+def _pitched_depth(pitch_deg: float, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Depth image of a plane crossing the optical axis at distance_m, leaning back by pitch_deg."""
+    pitch = math.radians(pitch_deg)
+    normal = np.array([0.0, -math.sin(pitch), math.cos(pitch)])
+    v, u = np.mgrid[0:CAM.height, 0:CAM.width]
+    rays = pixel_rays(CAM, u.ravel().astype(float), v.ravel().astype(float))
+    z = (normal[2] * distance_m) / (rays @ normal)
+    return z.reshape(CAM.height, CAM.width).astype(np.float32), normal
+
+
+def test_with_the_pose_the_frame_plane_is_made_vertical_through_its_boresight_crossing():
+    depth, normal = _pitched_depth(8.0, 2.5)  # a frame fit that leans 8 degrees
+    mask = _mask()
+    depth[mask.astype(bool)] = 0.0
+    free = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(framed_panes=False))
+    assert free.plane.source == "frame" and abs(free.plane.normal @ normal) == pytest.approx(1.0, abs=1e-3)
+    upright = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig(), WORLD_FROM_CAMERA, (0.15, 1.8),
+                           beam_box_px=(0, 0, CAM.width, CAM.height))
+    assert upright.plane.source == "frame"
+    assert upright.plane.normal == pytest.approx([0.0, 0.0, 1.0], abs=1e-3)  # camera y is the world's down
+    assert upright.plane.offset_m == pytest.approx(2.5, abs=0.02)
+
+
+def test_a_tracked_pane_that_meets_the_boresight_at_d_r_places_the_mask():
+    from glassnav.glass_points import Plane
+
+    depth = np.zeros((CAM.height, CAM.width), np.float32)  # no frame to fit
+    yaw = math.radians(30)
+    n = np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    near = Plane(n, float(n @ [0, 0, 2.5]), "tracked")
+    far = Plane(n, float(n @ [0, 0, 3.5]), "tracked")
+    result = glass_points(_mask(), depth, 2.5, CAM, np.eye(4), GlassPointsConfig(), tracked_planes=(far, near))
+    assert result.plane is near
+    assert np.abs(result.points_camera @ n - near.offset_m).max() < 1e-5
+    other = glass_points(_mask(), depth, 2.5, CAM, np.eye(4), GlassPointsConfig(), tracked_planes=(far,))
+    assert other.plane.source == "boresight"

@@ -37,7 +37,14 @@ def test_probabilities_at_the_image_size(model_file):
     prior[30:90, 40:120] = True
     p = seg.probabilities(rgb, prior)
     assert p.shape == (120, 160) and p.dtype == np.float32 and 0 <= p.min() and p.max() <= 1
-    assert np.array_equal(seg(rgb, prior), p >= 0.5)
+    assert np.array_equal(seg(rgb, prior), p >= seg.config.threshold)
+    for t in (0.0, 0.2, float(np.median(p)), 0.8, 1.0):  # the mask thresholds logits: same answer
+        seg.config.threshold = t
+        mask = seg(rgb, prior)
+        differ = mask != (p >= t)
+        assert np.all(np.abs(p[differ] - t) < 1e-6)  # only float rounding at the threshold itself
+    seg.config.threshold = float(np.median(p))
+    assert 0.3 < seg(rgb, prior).mean() < 0.7
     rgb_t, mask_t = seg.preprocess(rgb, prior)
     assert rgb_t.shape == (1, 3, 64, 96) and mask_t.shape == (1, 1, 64, 96)
     assert set(np.unique(mask_t)) == {0.0, 1.0}  # nearest-neighbour: still binary
