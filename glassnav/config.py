@@ -225,6 +225,9 @@ class GridConfig:
     glass_clamp_max: float = 3.5
     glass_threshold: float = 0.5  # glass log-odds above which a cell is held as glass
     glass_release: float = 0.6  # removed per frame of radar evidence that the pane is gone
+    # Share of glass_hit that a point on the plane perpendicular to the boresight gives its cell (that
+    # plane's orientation is a guess); below glass_threshold / glass_hit, two frames must agree.
+    guessed_glass_weight: float = 0.5
     release_cone_deg: float = 15.0  # the pane's normal must be this close to the boresight
     release_lateral_m: float = 0.25  # and the cell this close to the radar's specular point on it
     release_margin_m: float = 0.25  # a reflector must be this much farther (or absent) to release
@@ -238,6 +241,8 @@ class GridConfig:
             raise ConfigError("grid thresholds must satisfy 0 < free_thresh < 0.5 < occupied_thresh < 1")
         if self.min_height_m >= self.max_height_m:
             raise ConfigError("grid.min_height_m must be below grid.max_height_m")
+        if not 0.0 < self.guessed_glass_weight <= 1.0:
+            raise ConfigError(f"grid.guessed_glass_weight must be in (0, 1], got {self.guessed_glass_weight}")
 
     @property
     def occupied_logodds(self) -> float:

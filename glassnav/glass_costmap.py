@@ -159,9 +159,10 @@ class GlassCostmap:
         # Everything that changes the costmap's state happens under the lock, so that a planner thread
         # reading a snapshot (grid_map, occupancy, costmap, export) sees whole frames only.
         with self._lock:
+            weight = glass.weights(cfg.grid.guessed_glass_weight)
             if self.tracker is not None and cfg.tracker.extend_with_mask:
-                points_world, normal_xy = self._extend_tracked(mask, depth_m, world_from_camera, glass,
-                                                               points_world, normal_xy)
+                points_world, normal_xy, weight = self._extend_tracked(mask, depth_m, world_from_camera, glass,
+                                                                       points_world, normal_xy, weight)
             tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
             if self.tracker is not None:
                 tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
@@ -169,6 +170,7 @@ class GlassCostmap:
                     own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
                     grid_points = np.concatenate([points_world, track_points])
                     normal_xy = _fill_normals(np.concatenate([own, track_normals]), grid_points, world_from_camera)
+                    weight = np.concatenate([weight, np.ones(len(track_points), np.float32)])
                 if self.voxels is not None:
                     step = self.config.voxel.resolution_m / 2
                     voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
@@ -178,7 +180,7 @@ class GlassCostmap:
             clock.lap("tracking")
 
             if self.grid is not None:
-                self.grid.integrate(scan, grid_points, beam, normal_xy, forget)
+                self.grid.integrate(scan, grid_points, beam, normal_xy, forget, weight)
             clock.lap("grid")
             if self.voxels is not None:
                 for released in voxel_forget or ():
@@ -252,23 +254,27 @@ class GlassCostmap:
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
 
-    def _extend_tracked(self, mask, depth_m, world_from_camera, glass, points_world, normal_xy):
-        """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
-        panes (glass_points.points_on_tracked_panes), with per-point normals when any were added."""
+    def _extend_tracked(self, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight):
+        """This frame's glass points with the mask pixels whose rays cross a confirmed pane first on
+        that pane (glass_points.points_on_tracked_panes), with per-point normals when any moved, and
+        the points' evidence weights (moved points: 1)."""
         confirmed = self.tracker.confirmed()
         if not confirmed or not mask.any():
-            return points_world, normal_xy
+            return points_world, normal_xy, weight
         cfg = self.config
         panes = [(t.theta_rad, t.d_m, float(t.extent[0]), float(t.extent[1])) for t in confirmed]
-        extra, which = points_on_tracked_panes(mask, depth_m, cfg.camera, cfg.glass_points, world_from_camera, panes,
-                                               glass.points_camera, cfg.tracker.max_extent_gap_m,
-                                               cfg.grid.obstacle_max_range_m)
+        extra, which, replaced = points_on_tracked_panes(mask, depth_m, cfg.camera, cfg.glass_points,
+                                                         world_from_camera, panes, glass.points_camera,
+                                                         cfg.tracker.max_extent_gap_m, cfg.grid.obstacle_max_range_m)
         if not len(extra):
-            return points_world, normal_xy
+            return points_world, normal_xy, weight
         theta = np.array([p[0] for p in panes])[which]
         own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
-        normals = np.concatenate([own, np.column_stack([np.cos(theta), np.sin(theta)])])
-        return np.concatenate([points_world, extra]), normals
+        keep = np.ones(len(points_world), bool)
+        keep[replaced] = False
+        normals = np.concatenate([own[keep], np.column_stack([np.cos(theta), np.sin(theta)])])
+        return (np.concatenate([points_world[keep], extra]), normals,
+                np.concatenate([weight[keep], np.ones(len(extra), np.float32)]))
 
     def _tracked_planes(self, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
         """The confirmed panes (before this frame) as planes in the camera frame, normals away from it."""

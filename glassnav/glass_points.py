@@ -38,6 +38,14 @@ class GlassPoints:
     plane: Plane | None  # the (first) pane's plane
     panes: tuple["GlassPoints", ...] = ()  # framed panes: each part's points and plane
 
+    def weights(self, guessed: float) -> np.ndarray:
+        """(N,) evidence weight of every point: ``guessed`` on the plane perpendicular to the boresight
+        (its orientation is a guess), 1 on fitted, framed or tracked planes."""
+        parts = self.panes or (self,)
+        return np.concatenate([np.full(len(p.points_camera), guessed if p.plane is not None and
+                                       p.plane.source == "boresight" else 1.0, np.float32) for p in parts]
+                              + [np.zeros(0, np.float32)])
+
     def normals_camera(self) -> np.ndarray | None:
         """(N, 3) pane normal of every point (camera frame), or None when there is no plane."""
         if self.panes:
@@ -335,31 +343,38 @@ def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, co
 
 def points_on_tracked_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig,
                             config: GlassPointsConfig, world_from_camera: np.ndarray, panes: list[tuple],
-                            placed_camera: np.ndarray, reach_m: float, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Glass pixels this frame left unplaced, on the tracked panes their rays cross.
+                            placed_camera: np.ndarray, reach_m: float,
+                            max_range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Glass pixels on the tracked panes their rays cross first.
 
     panes: (theta_rad, d_m, s0_m, s1_m) of each confirmed vertical pane, world frame (the tracker's
-    n(theta) . xy = d, extent s along t(theta)). Each ``pixel_stride``-th mask pixel not already in
-    ``placed_camera`` ((N, 3) camera frame) goes on the nearest pane its ray crosses within ``reach_m``
-    past the pane's ends and ``max_range_m`` of the camera, where depth sees past the pane or reads
-    nothing. Returns the points (M, 3) in the world frame and the index of each one's pane (M,).
+    n(theta) . xy = d, extent s along t(theta)). Each ``pixel_stride``-th mask pixel goes on the
+    nearest pane its ray crosses within ``reach_m`` past the pane's ends and ``max_range_m`` of the
+    camera, where depth sees past the pane or reads nothing, if that crossing is nearer (by
+    ``plane_inlier_m``) than where this frame placed it (``placed_camera``, (N, 3) camera frame; an
+    unplaced pixel is at infinity): glass is the first surface along a ray, and a mask that spans two
+    panes at a corner is placed on one plane by d_r. Returns the points (M, 3) in the world frame,
+    the index of each one's pane (M,), and the indices of ``placed_camera`` rows they replace.
     """
     step = config.pixel_stride
-    free = mask[::step, ::step].astype(bool)
+    shape = mask[::step, ::step].shape
+    owner = np.full(shape, -1, np.int64)  # the placed point at each sampled pixel
+    placed_z = np.full(shape, np.inf)
     if len(placed_camera):
-        z = placed_camera[:, 2]
+        z = placed_camera[:, 2].astype(np.float64)
         u = np.rint((placed_camera[:, 0] / z * camera.fx + camera.cx) / step).astype(np.int64)
         v = np.rint((placed_camera[:, 1] / z * camera.fy + camera.cy) / step).astype(np.int64)
-        ok = (u >= 0) & (u < free.shape[1]) & (v >= 0) & (v < free.shape[0])
-        free[v[ok], u[ok]] = False
-    v, u = np.nonzero(free)
+        ok = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
+        owner[v[ok], u[ok]] = np.flatnonzero(ok)
+        placed_z[v[ok], u[ok]] = z[ok] - config.plane_inlier_m
+    v, u = np.nonzero(mask[::step, ::step])
     if not len(u) or not panes:
-        return np.zeros((0, 3)), np.zeros(0, np.int64)
+        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
     rays_camera = pixel_rays(camera, u * step, v * step)
     rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
     rays = rays_camera @ rotation.T  # world directions, camera z = 1
     seen = depth_m[::step, ::step][v, u]
-    best_t = np.full(len(u), np.inf)
+    best_t = placed_z[v, u]
     best_pane = np.full(len(u), -1, np.int64)
     ray_len = np.linalg.norm(rays_camera, axis=1)
     for k, (theta, d, s0, s1) in enumerate(panes):
@@ -377,5 +392,6 @@ def points_on_tracked_panes(mask: np.ndarray, depth_m: np.ndarray, camera: Camer
             ok &= t < best_t
         best_t[ok], best_pane[ok] = t[ok], k
     hit = best_pane >= 0
+    replaced = owner[v[hit], u[hit]]
     points = origin + best_t[hit, None] * rays[hit]
-    return points, best_pane[hit]
+    return points, best_pane[hit], replaced[replaced >= 0]

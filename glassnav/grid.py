@@ -48,13 +48,15 @@ class OccupancyGrid:
 
     # ---- per-frame update -------------------------------------------------------------------------
     def integrate(self, scan: Scan, glass_xyz_m: np.ndarray, beam: RadarBeam | None,
-                  glass_normal_xy: np.ndarray | None = None, forget_xy_m: np.ndarray | None = None) -> None:
+                  glass_normal_xy: np.ndarray | None = None, forget_xy_m: np.ndarray | None = None,
+                  glass_weight: np.ndarray | None = None) -> None:
         """Apply one frame.
 
         glass_xyz_m: (K, 3) glass points, world frame. glass_normal_xy: horizontal normal of their
         pane in the world frame, (2,) for all or (K, 2) per point, or None to take each point's
         direction from the sensor. forget_xy_m: (F, 2) points whose cells lose their glass evidence
-        (a tracked pane that was released: the door opened).
+        (a tracked pane that was released: the door opened). glass_weight: (K,) in (0, 1], the share
+        of ``glass_hit`` each point gives its cell (a cell takes its points' largest); None: all 1.
         """
         cfg, res = self.config, self.config.resolution_m
         normals = None if glass_normal_xy is None else np.asarray(glass_normal_xy, dtype=np.float64)
@@ -62,10 +64,11 @@ class OccupancyGrid:
             z = glass_xyz_m[:, 2]
             in_band = (z >= cfg.min_height_m) & (z <= cfg.max_height_m)
             glass_xy = glass_xyz_m[in_band, :2]
+            weight = None if glass_weight is None else np.asarray(glass_weight, np.float32)[in_band]
             if normals is not None and normals.ndim == 2:
                 normals = normals[in_band]
         else:
-            glass_xy = np.zeros((0, 2))
+            glass_xy, weight = np.zeros((0, 2)), None
         forget = np.zeros((0, 2)) if forget_xy_m is None or not self.glass_enabled else np.asarray(forget_xy_m)
         release = self.glass_enabled and beam is not None and len(beam.ranges_m) > 0
         extent = [scan.sensor_xy_m[None], scan.end_xy_m, glass_xy, forget]
@@ -84,7 +87,12 @@ class OccupancyGrid:
             g = win.index(glass_xy)
             marked = np.zeros(win.shape, bool)
             marked[g[:, 0], g[:, 1]] = True
-            np.minimum(win.glass + cfg.glass_hit * marked, cfg.glass_clamp_max, out=win.glass)
+            if weight is None:
+                gain = cfg.glass_hit * marked
+            else:
+                gain = np.zeros(win.shape, np.float32)
+                np.maximum.at(gain, (g[:, 0], g[:, 1]), cfg.glass_hit * weight)
+            np.minimum(win.glass + gain, cfg.glass_clamp_max, out=win.glass)
             win.observed |= marked
             if normals is None:
                 d = glass_xy - scan.sensor_xy_m

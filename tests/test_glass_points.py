@@ -20,6 +20,7 @@ def test_points_lie_on_the_plane_perpendicular_to_the_boresight_at_d_r():
     result = glass_points(_mask(), depth, 2.5, CAM, np.eye(4), GlassPointsConfig())
     assert result.plane.source == "boresight"
     assert len(result.points_camera) == (120 // 4) * (120 // 4)
+    assert (result.weights(0.5) == 0.5).all()  # that plane's orientation is a guess
     assert result.points_camera[:, 2] == pytest.approx(2.5, abs=1e-5)
     # The pixel (260, 180) back-projects along its ray.
     p = result.points_camera[0]
@@ -120,6 +121,7 @@ def test_a_pane_out_of_the_radar_beam_is_placed_on_the_plane_of_its_frame():
     assert np.abs(residual).max() < 0.02
     assert len(result.points_camera) == (180 // 4) * (180 // 4)
     assert result.normals_camera().shape == (len(result.points_camera), 3)
+    assert (result.weights(0.5) == 1.0).all()
     # Without the pose (or with framed_panes off) there is nothing to place the pane with.
     assert len(glass_points(mask, depth, None, CAM, np.eye(4), config).points_camera) == 0
     off = GlassPointsConfig(framed_panes=False)
@@ -133,7 +135,7 @@ def test_a_framed_part_that_depth_does_not_see_through_is_not_glass():
     assert len(result.points_camera) == 0
 
 
-def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
+def test_glass_pixels_go_on_the_tracked_pane_their_rays_cross_first():
     from glassnav.glass_points import points_on_tracked_panes
 
     # A tracked pane at world x = 3 m (theta 0: n = (1, 0), d = 3), known for y in [-0.5, 0.5] (s = y).
@@ -141,23 +143,27 @@ def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
     depth = np.full((CAM.height, CAM.width), 8.0, np.float32)  # depth sees through it
     mask = np.ones((CAM.height, CAM.width), np.uint8)
     config = GlassPointsConfig()
-    world, which = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes,
-                                           np.zeros((0, 3)), reach_m=0.5, max_range_m=4.5)
-    assert len(world) > 0 and (which == 0).all()
+    none = np.zeros((0, 3))
+    world, which, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none,
+                                                     reach_m=0.5, max_range_m=4.5)
+    assert len(world) > 0 and (which == 0).all() and len(replaced) == 0
     assert world[:, 0] == pytest.approx(3.0, abs=1e-9)
     assert world[:, 1].min() >= -1.0 - 1e-9 and world[:, 1].max() <= 1.0 + 1e-9  # extent + reach
     assert world[:, 1].min() < -0.9 and world[:, 1].max() > 0.9
-    # Pixels this frame already placed are left alone; so are those whose depth ends before the pane.
+    # Pixels whose depth ends before the pane are left alone.
     depth[:, : CAM.width // 2] = 2.0
-    half, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, np.zeros((0, 3)), 0.5, 4.5)
+    half, _, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none, 0.5, 4.5)
     assert len(half) > 0 and (half[:, 1] <= 1e-9).all()  # camera x = -world y: only the right half remains
-    placed = WORLD_FROM_CAMERA[:3, :3].T @ (world.T - WORLD_FROM_CAMERA[:3, 3:4])
-    none, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
-                                      placed.T, 0.5, 4.5)
-    assert len(none) == 0
+    # Pixels this frame placed nearer than the pane keep their place; those placed farther move onto it.
+    camera_from_world = np.linalg.inv(WORLD_FROM_CAMERA)
+    on_pane = (camera_from_world[:3, :3] @ world.T + camera_from_world[:3, 3:4]).T
+    depth[:] = 8.0
+    kept, _, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, on_pane * 0.8, 0.5, 4.5)
+    assert len(kept) == 0 and len(replaced) == 0
+    moved, _, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, on_pane * 1.3, 0.5, 4.5)
+    assert len(moved) == len(on_pane) and sorted(replaced) == list(range(len(on_pane)))
     # Out of reach of the camera: nothing.
-    far, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
-                                     np.zeros((0, 3)), 0.5, 2.5)
+    far, _, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none, 0.5, 2.5)
     assert len(far) == 0
 
 

@@ -131,3 +131,16 @@ def test_negative_coordinates_map_to_the_right_cells():
     r, c = np.argwhere(m.occupancy() == OCCUPIED)[0]
     centre = m.center_of(r, c)
     assert centre == pytest.approx([-3.025, -2.025])
+
+
+def test_guessed_glass_needs_a_second_frame_and_a_cell_takes_its_strongest_point():
+    grid = OccupancyGrid(CFG, glass=True)
+    two = np.array([[2.02, 0.02, 0.5], [2.03, 0.03, 0.6]])  # two points in one cell
+    grid.integrate(_scan(4.02), two, None, glass_weight=np.array([0.5, 0.3]))
+    m = grid.to_map()
+    r, c = m.cell_of(np.array([[2.02, 0.02]]))[0]
+    assert m.glass[r, c] == pytest.approx(0.5 * CFG.glass_hit)  # the larger weight, not the sum
+    assert _state(grid, 2.02) != OCCUPIED  # one guess is not enough to hold the cell
+    grid.integrate(_scan(4.02), two[:1], None, glass_weight=np.array([0.5]))
+    assert grid.to_map().glass[r, c] == pytest.approx(CFG.glass_hit)
+    assert _state(grid, 2.02) == OCCUPIED

@@ -39,11 +39,11 @@ def frames():
     (rgb, depth_m, result, config, glass_map, depth_only_map) each."""
     glass_aware, depth_only = GlassCostmap(_config(True)), GlassCostmap(_config(False))
     rgb = np.full((H, W, 3), 120, np.uint8)
-    depth_m = np.full((H, W), 3.0, np.float32)
-    depth_m[30:90, 50:110] = 0.0
-    iq = synthetic_iq([2.5], [2000.0], RadarConfig(), rng=np.random.default_rng(0))
     out = []
-    for i in range(5):
+    for i in range(5):  # the world stands still while the robot drives 5 cm per frame
+        depth_m = np.full((H, W), 3.0 - 0.05 * i, np.float32)
+        depth_m[30:90, 50:110] = 0.0
+        iq = synthetic_iq([2.5 - 0.05 * i], [2000.0], RadarConfig(), rng=np.random.default_rng(i))
         pose = (0.05 * i, 0.0, 0.0)
         result = glass_aware.update(rgb, depth_m, iq, pose)
         depth_only.update(rgb, depth_m, iq, pose)
