@@ -255,26 +255,24 @@ class GlassCostmap:
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
 
     def _extend_tracked(self, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight):
-        """This frame's glass points with the mask pixels whose rays cross a confirmed pane first on
-        that pane (glass_points.points_on_tracked_panes), with per-point normals when any moved, and
-        the points' evidence weights (moved points: 1)."""
+        """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
+        panes (glass_points.points_on_tracked_panes), with per-point normals when any were added, and
+        the points' evidence weights (added points: 1)."""
         confirmed = self.tracker.confirmed()
         if not confirmed or not mask.any():
             return points_world, normal_xy, weight
         cfg = self.config
         panes = [(t.theta_rad, t.d_m, float(t.extent[0]), float(t.extent[1])) for t in confirmed]
-        extra, which, replaced = points_on_tracked_panes(mask, depth_m, cfg.camera, cfg.glass_points,
-                                                         world_from_camera, panes, glass.points_camera,
-                                                         cfg.tracker.max_extent_gap_m, cfg.grid.obstacle_max_range_m)
+        extra, which = points_on_tracked_panes(mask, depth_m, cfg.camera, cfg.glass_points, world_from_camera, panes,
+                                               glass.points_camera, cfg.tracker.max_extent_gap_m,
+                                               cfg.grid.obstacle_max_range_m)
         if not len(extra):
             return points_world, normal_xy, weight
         theta = np.array([p[0] for p in panes])[which]
         own = np.broadcast_to(normal_xy if normal_xy is not None else np.nan, (len(points_world), 2))
-        keep = np.ones(len(points_world), bool)
-        keep[replaced] = False
-        normals = np.concatenate([own[keep], np.column_stack([np.cos(theta), np.sin(theta)])])
-        return (np.concatenate([points_world[keep], extra]), normals,
-                np.concatenate([weight[keep], np.ones(len(extra), np.float32)]))
+        normals = np.concatenate([own, np.column_stack([np.cos(theta), np.sin(theta)])])
+        return (np.concatenate([points_world, extra]), normals,
+                np.concatenate([weight, np.ones(len(extra), np.float32)]))
 
     def _tracked_planes(self, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
         """The confirmed panes (before this frame) as planes in the camera frame, normals away from it."""

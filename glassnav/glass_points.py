@@ -14,6 +14,7 @@ that plane, as at d_r.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -341,57 +342,58 @@ def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, co
     return panes
 
 
+@functools.lru_cache(maxsize=8)
+def _sampled_rays(fx: float, fy: float, cx: float, cy: float, shape: tuple[int, int],
+                  step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Rays (z = 1) of every ``step``-th pixel, (h, w, 3), and their lengths (h, w); read-only."""
+    v, u = np.mgrid[0:shape[0], 0:shape[1]] * step
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(shape)], axis=-1)
+    length = np.linalg.norm(rays, axis=-1)
+    rays.flags.writeable = length.flags.writeable = False
+    return rays, length
+
+
 def points_on_tracked_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig,
                             config: GlassPointsConfig, world_from_camera: np.ndarray, panes: list[tuple],
-                            placed_camera: np.ndarray, reach_m: float,
-                            max_range_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Glass pixels on the tracked panes their rays cross first.
+                            placed_camera: np.ndarray, reach_m: float, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Glass pixels this frame left unplaced, on the tracked panes their rays cross.
 
     panes: (theta_rad, d_m, s0_m, s1_m) of each confirmed vertical pane, world frame (the tracker's
-    n(theta) . xy = d, extent s along t(theta)). Each ``pixel_stride``-th mask pixel goes on the
-    nearest pane its ray crosses within ``reach_m`` past the pane's ends and ``max_range_m`` of the
-    camera, where depth sees past the pane or reads nothing, if that crossing is nearer (by
-    ``plane_inlier_m``) than where this frame placed it (``placed_camera``, (N, 3) camera frame; an
-    unplaced pixel is at infinity): glass is the first surface along a ray, and a mask that spans two
-    panes at a corner is placed on one plane by d_r. Returns the points (M, 3) in the world frame,
-    the index of each one's pane (M,), and the indices of ``placed_camera`` rows they replace.
+    n(theta) . xy = d, extent s along t(theta)). Each ``pixel_stride``-th mask pixel not already in
+    ``placed_camera`` ((N, 3) camera frame) goes on the nearest pane its ray crosses within ``reach_m``
+    past the pane's ends and ``max_range_m`` of the camera, where depth sees past the pane or reads
+    nothing. Returns the points (M, 3) in the world frame and the index of each one's pane (M,).
     """
     step = config.pixel_stride
-    shape = mask[::step, ::step].shape
-    owner = np.full(shape, -1, np.int64)  # the placed point at each sampled pixel
-    placed_z = np.full(shape, np.inf)
+    free = np.ascontiguousarray(mask[::step, ::step]).astype(bool)
+    shape = free.shape
     if len(placed_camera):
-        z = placed_camera[:, 2].astype(np.float64)
+        z = placed_camera[:, 2]
         u = np.rint((placed_camera[:, 0] / z * camera.fx + camera.cx) / step).astype(np.int64)
         v = np.rint((placed_camera[:, 1] / z * camera.fy + camera.cy) / step).astype(np.int64)
         ok = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
-        owner[v[ok], u[ok]] = np.flatnonzero(ok)
-        placed_z[v[ok], u[ok]] = z[ok] - config.plane_inlier_m
-    v, u = np.nonzero(mask[::step, ::step])
+        free[v[ok], u[ok]] = False
+    v, u = np.nonzero(free)
     if not len(u) or not panes:
-        return np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, np.int64)
-    rays_camera = pixel_rays(camera, u * step, v * step)
+        return np.zeros((0, 3)), np.zeros(0, np.int64)
+    grid_rays, grid_len = _sampled_rays(camera.fx, camera.fy, camera.cx, camera.cy, shape, step)
+    rays_camera, ray_len = grid_rays[v, u], grid_len[v, u][:, None]
     rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
-    rays = rays_camera @ rotation.T  # world directions, camera z = 1
-    seen = depth_m[::step, ::step][v, u]
-    best_t = placed_z[v, u]
-    best_pane = np.full(len(u), -1, np.int64)
-    ray_len = np.linalg.norm(rays_camera, axis=1)
-    for k, (theta, d, s0, s1) in enumerate(panes):
-        n = np.array([math.cos(theta), math.sin(theta)])
-        t_dir = np.array([-math.sin(theta), math.cos(theta)])
-        denom = rays[:, :2] @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (d - origin[:2] @ n) / denom  # camera z-depth of the crossing
-        xy = origin[:2] + t[:, None] * rays[:, :2]
-        s = xy @ t_dir
-        with np.errstate(invalid="ignore"):
-            ok = (np.abs(denom) > 1e-6) & (t > 0) & (t * ray_len <= max_range_m)
-            ok &= (s >= s0 - reach_m) & (s <= s1 + reach_m)
-            ok &= ~(seen > 0) | (seen > t + config.see_through_margin_m)
-            ok &= t < best_t
-        best_t[ok], best_pane[ok] = t[ok], k
-    hit = best_pane >= 0
-    replaced = owner[v[hit], u[hit]]
-    points = origin + best_t[hit, None] * rays[hit]
-    return points, best_pane[hit], replaced[replaced >= 0]
+    rays_xy = rays_camera @ rotation[:2].T  # world x, y of each ray direction (camera z = 1)
+    theta, d, s0, s1 = (np.array(c, np.float64) for c in zip(*panes))
+    normals = np.stack([np.cos(theta), np.sin(theta)])  # (2, K)
+    along = np.stack([-np.sin(theta), np.cos(theta)])
+    denom, ray_along = rays_xy @ normals, rays_xy @ along  # (P, K)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (d - origin[:2] @ normals) / denom  # camera z-depth of each crossing
+        s = origin[:2] @ along + t * ray_along  # where along each pane
+        seen = depth_m[::step, ::step][v, u][:, None]
+        ok = (np.abs(denom) > 1e-6) & (t > 0) & (t * ray_len <= max_range_m)
+        ok &= (s >= s0 - reach_m) & (s <= s1 + reach_m)
+        ok &= ~(seen > 0) | (seen > t + config.see_through_margin_m)
+    t = np.where(ok, t, np.inf)
+    best_pane = np.argmin(t, axis=1)
+    best_t = t[np.arange(len(u)), best_pane]
+    hit = np.isfinite(best_t)
+    points = origin + best_t[hit, None] * (rays_camera[hit] @ rotation.T)
+    return points, best_pane[hit]

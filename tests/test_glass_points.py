@@ -135,35 +135,36 @@ def test_a_framed_part_that_depth_does_not_see_through_is_not_glass():
     assert len(result.points_camera) == 0
 
 
-def test_glass_pixels_go_on_the_tracked_pane_their_rays_cross_first():
+def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
     from glassnav.glass_points import points_on_tracked_panes
 
-    # A tracked pane at world x = 3 m (theta 0: n = (1, 0), d = 3), known for y in [-0.5, 0.5] (s = y).
-    panes = [(0.0, 3.0, -0.5, 0.5)]
-    depth = np.full((CAM.height, CAM.width), 8.0, np.float32)  # depth sees through it
+    # A tracked pane at world x = 3 m (theta 0: n = (1, 0), d = 3), known for y in [-0.5, 0.5] (s = y),
+    # and a second one behind it at x = 4 m: each ray goes on the nearer.
+    panes = [(0.0, 4.0, -3.0, 3.0), (0.0, 3.0, -0.5, 0.5)]
+    depth = np.full((CAM.height, CAM.width), 8.0, np.float32)  # depth sees through both
     mask = np.ones((CAM.height, CAM.width), np.uint8)
     config = GlassPointsConfig()
     none = np.zeros((0, 3))
-    world, which, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none,
-                                                     reach_m=0.5, max_range_m=4.5)
-    assert len(world) > 0 and (which == 0).all() and len(replaced) == 0
-    assert world[:, 0] == pytest.approx(3.0, abs=1e-9)
-    assert world[:, 1].min() >= -1.0 - 1e-9 and world[:, 1].max() <= 1.0 + 1e-9  # extent + reach
-    assert world[:, 1].min() < -0.9 and world[:, 1].max() > 0.9
+    world, which = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none,
+                                           reach_m=0.5, max_range_m=4.5)
+    near = which == 1
+    assert world[near, 0] == pytest.approx(3.0, abs=1e-9) and world[~near, 0] == pytest.approx(4.0, abs=1e-9)
+    assert world[near, 1].min() >= -1.0 - 1e-9 and world[near, 1].max() <= 1.0 + 1e-9  # extent + reach
+    assert world[near, 1].min() < -0.9 and world[near, 1].max() > 0.9
+    assert (np.abs(world[~near, 1]) > 4.0 / 3.0 * 0.9).all()  # the far pane only outside the near one's shadow
     # Pixels whose depth ends before the pane are left alone.
     depth[:, : CAM.width // 2] = 2.0
-    half, _, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none, 0.5, 4.5)
+    half, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes[1:], none, 0.5, 4.5)
     assert len(half) > 0 and (half[:, 1] <= 1e-9).all()  # camera x = -world y: only the right half remains
-    # Pixels this frame placed nearer than the pane keep their place; those placed farther move onto it.
+    # Pixels this frame already placed are left alone.
     camera_from_world = np.linalg.inv(WORLD_FROM_CAMERA)
-    on_pane = (camera_from_world[:3, :3] @ world.T + camera_from_world[:3, 3:4]).T
-    depth[:] = 8.0
-    kept, _, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, on_pane * 0.8, 0.5, 4.5)
-    assert len(kept) == 0 and len(replaced) == 0
-    moved, _, replaced = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, on_pane * 1.3, 0.5, 4.5)
-    assert len(moved) == len(on_pane) and sorted(replaced) == list(range(len(on_pane)))
+    placed = (camera_from_world[:3, :3] @ world.T + camera_from_world[:3, 3:4]).T
+    again, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes,
+                                       placed, 0.5, 4.5)
+    assert len(again) == 0
     # Out of reach of the camera: nothing.
-    far, _, _ = points_on_tracked_panes(mask, depth, CAM, config, WORLD_FROM_CAMERA, panes, none, 0.5, 2.5)
+    far, _ = points_on_tracked_panes(mask, np.full_like(depth, 8.0), CAM, config, WORLD_FROM_CAMERA, panes[1:],
+                                     none, 0.5, 2.5)
     assert len(far) == 0
 
 
