@@ -43,7 +43,8 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--model", help="segmentation weights, 'default' (the shipped model) or 'none' (radar prior only)")
     p.add_argument("--strict", action="store_true", help="stop at the first bad frame instead of skipping it")
     p.add_argument("--maps", choices=("2d", "3d", "both"), help="maps to build (default: the config's, 2d)")
-    p.add_argument("--tracking", action="store_true", help="track panes over time (config.tracking)")
+    p.add_argument("--tracking", action=argparse.BooleanOptionalAction, default=None,
+                   help="track panes over time (config.tracking, on by default)")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
                    help="save the map state to OUT/checkpoint.npz every N frames (and on Ctrl-C)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
@@ -159,8 +160,8 @@ def _replay(args) -> int:
         config = dataclasses.replace(config, model=dataclasses.replace(config.model, path=args.model))
     if args.maps:
         config = dataclasses.replace(config, maps=args.maps)
-    if args.tracking:
-        config = dataclasses.replace(config, tracking=True)
+    if args.tracking is not None:
+        config = dataclasses.replace(config, tracking=args.tracking)
     visualizer = None
     if args.rerun or args.rrd:
         from glassnav.viz import make_visualizer

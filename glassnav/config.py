@@ -372,9 +372,9 @@ class GlassnavConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     glass_points: GlassPointsConfig = field(default_factory=GlassPointsConfig)
     grid: GridConfig = field(default_factory=GridConfig)
-    # Track panes over time and draw confirmed ones into the glass layer. Off by default for now: on
-    # the demo scene it adds false glass (4.6 % vs 3.9 %) without holding more (docs/pipeline.md).
-    tracking: bool = False
+    # Track panes over time, draw confirmed ones into the glass layer and place glass pixels the radar
+    # did not on them: over the built-in scenes it holds more glass (docs/benchmarks.md, "Map quality").
+    tracking: bool = True
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
     # Which maps to keep: "2d" the occupancy grid (costmap, nav2 exports), "3d" the voxel map, "both".
     maps: str = "2d"

@@ -29,11 +29,15 @@ def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tup
     return (float(held.mean()) if len(held) else 0.0, float(held[seen].mean()) if seen.any() else 0.0, len(rc))
 
 
-def glass_free_share(truth: GridMap, grid: GridMap) -> float:
-    """Share of ground-truth glass cells that ``grid`` calls free: what a planner would drive through."""
+def glass_free_share(truth: GridMap, grid: GridMap, tolerance_cells: int = 0) -> float:
+    """Share of ground-truth glass cells that ``grid`` calls free with no occupied cell within
+    ``tolerance_cells``: what a planner would drive through. With a tolerance, a pane held in the
+    cell beside a cell boundary it lies on (its other side is free space) is no gap."""
     rc, inside = lookup(truth, truth.glass_mask(), grid)
     free = np.zeros(len(rc), bool)
     free[inside] = grid.occupancy()[rc[inside, 0], rc[inside, 1]] == 0
+    if tolerance_cells:
+        free[inside] &= ~grid.occupied_near(rc[inside, 0], rc[inside, 1], tolerance_cells)
     return float(free.mean()) if len(free) else 0.0
 
 

@@ -98,7 +98,7 @@ def test_kill_9_mid_replay_then_resume_gives_the_uninterrupted_map(session_dir, 
 def test_a_checkpoint_of_another_configuration_is_refused(session_dir, tmp_path):
     costmap = GlassCostmap.from_session(session_dir, CONFIG)
     path = costmap.save_state(tmp_path / "c.npz")
-    other = GlassCostmap.from_session(session_dir, GlassnavConfig(model=ModelConfig(path="none")))
+    other = GlassCostmap.from_session(session_dir, GlassnavConfig(tracking=False, model=ModelConfig(path="none")))
     before = other.grid_map().log_odds.copy()
     with pytest.raises(CheckpointError, match="another configuration; differs in maps, tracking"):
         other.load_state(path)

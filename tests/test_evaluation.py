@@ -136,3 +136,13 @@ def test_evaluate_map_reads_a_replay_result(tmp_path):
     m = evaluate_map(tmp_path, "pane_room")
     assert m["glass_recall"] == 1.0 and m["opaque_recall"] == 1.0 and m["false_obstacles"] == 0.0
     assert m["glass_cells"] > 0
+
+
+def test_a_pane_held_beside_its_cells_leaves_no_gap_with_a_tolerance():
+    from glassnav.metrics import glass_free_share
+
+    shifted = grid(occupied=WALL, glass=[(6, c) for c in range(2, 12)])
+    assert glass_free_share(TRUTH, shifted) == 1.0  # every cell of the pane itself is free ...
+    assert glass_free_share(TRUTH, shifted, tolerance_cells=1) == 0.0  # ... with the pane held beside it
+    holed = grid(occupied=WALL, glass=[(6, c) for c in range(2, 12) if c not in (5, 6, 7)])
+    assert glass_free_share(TRUTH, holed, tolerance_cells=1) == pytest.approx(1 / 10)  # column 6: no neighbour
