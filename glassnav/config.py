@@ -283,6 +283,7 @@ class TrackerConfig:
     confirm_hits: int = 3  # N
     delete_misses: int = 10  # M, consecutive frames in view and unseen
     tentative_misses: int = 2  # a tentative track unseen this often in view is dropped
+    tentative_max_age_frames: int = 30  # a tentative track without a hit for this many frames is dropped
     visible_fraction: float = 0.5  # of the pane's length inside the view for a miss to count
     # radar
     radar_update: bool = True  # range updates from the radar (off: camera planes only)

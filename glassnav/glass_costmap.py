@@ -52,7 +52,7 @@ class FrameResult:
     depth_valid_fraction: float
     depth_nonfinite: int  # NaN/inf depth pixels read as no depth
     timings_ms: dict[str, float]
-    tracks: tuple = ()  # confirmed glassnav.tracker.Track after this frame
+    tracks: tuple = ()  # confirmed glassnav.tracker.Track within reach of this frame, after it
     depth_m: np.ndarray | None = None  # (H, W) float32 metres as integrated, 0 = no depth
 
     @property
@@ -237,7 +237,7 @@ class GlassCostmap:
                     cfg.grid.obstacle_max_range_m)
         measurements = measure_planes(points_world, sensor_xy, cfg.tracker) if len(points_world) else []
         self.tracker.update(measurements, view, beam, coarse_edges=self.segmenter is None)
-        confirmed = self.tracker.confirmed()
+        confirmed = self._confirmed_near(world_from_camera)
         height = 0.5 * (cfg.grid.min_height_m + cfg.grid.max_height_m)
         points, normals = [], []
         for track in confirmed:
@@ -258,7 +258,7 @@ class GlassCostmap:
         """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
         panes (glass_points.points_on_tracked_panes), with per-point normals when any were added, and
         the points' evidence weights (added points: 1)."""
-        confirmed = self.tracker.confirmed()
+        confirmed = self._confirmed_near(world_from_camera)
         if not confirmed or not mask.any():
             return points_world, normal_xy, weight
         cfg = self.config
@@ -274,13 +274,20 @@ class GlassCostmap:
         return (np.concatenate([points_world, extra]), normals,
                 np.concatenate([weight, np.ones(len(extra), np.float32)]))
 
+    def _confirmed_near(self, world_from_camera: np.ndarray) -> list:
+        """Confirmed panes within reach of this frame's rays: only they are drawn, extended or used
+        to place glass, so the per-frame cost follows the panes nearby, not the session's length."""
+        g = self.config.grid
+        reach = max(g.raytrace_max_range_m, g.obstacle_max_range_m) + self.config.tracker.max_extent_gap_m
+        return self.tracker.confirmed(tuple(world_from_camera[:2, 3]), reach)
+
     def _tracked_planes(self, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
         """The confirmed panes (before this frame) as planes in the camera frame, normals away from it."""
         if self.tracker is None:
             return ()
         rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
         planes = []
-        for t in self.tracker.confirmed():
+        for t in self._confirmed_near(world_from_camera):
             n_world = np.array([np.cos(t.theta_rad), np.sin(t.theta_rad), 0.0])
             n, offset = rotation.T @ n_world, t.d_m - float(n_world @ origin)
             if offset < 0:

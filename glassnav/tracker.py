@@ -124,6 +124,19 @@ def measure_planes(points_world: np.ndarray, sensor_xy, config: TrackerConfig | 
     return out
 
 
+def _near(geometry: np.ndarray, xy: tuple[float, float], within_m: float) -> np.ndarray:
+    """(N,) bool: each pane segment ((N, 4) theta, d, s0, s1) comes within ``within_m`` of ``xy``."""
+    if not len(geometry):
+        return np.zeros(0, bool)
+    theta, d, s0, s1 = geometry.T
+    n = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    along = np.stack([-np.sin(theta), np.cos(theta)], axis=1)
+    p = np.asarray(xy, np.float64)
+    s = np.clip(along @ p, s0, s1)  # the nearest point of each segment, along its line
+    nearest = d[:, None] * n + s[:, None] * along
+    return np.hypot(*(nearest - p).T) <= within_m
+
+
 def _line_through(xy: np.ndarray, theta_hint: float) -> tuple[float, float]:
     """Total least squares line n . x = d through (K, 2) points; normal chosen near theta_hint."""
     c = xy.mean(axis=0)
@@ -184,6 +197,7 @@ class Track:
     radar_past: int = 0  # consecutive frames the radar saw past the pane
     past_feet_s: list = field(default_factory=list)  # where along the line (m) it did, those frames
     radar_hits: int = 0
+    last_hit_frame: int = 0  # the tracker's frame count at the last camera hit
 
     @property
     def state(self) -> np.ndarray:
@@ -239,11 +253,13 @@ class GlassPlaneTracker:
         self.tracks: list[Track] = []
         self.removed: list[Track] = []  # tracks deleted or released by the last update
         self._next_id = 0
+        self.frame = 0  # updates so far
+        self._geometry: np.ndarray | None = None  # (N, 4) theta, d, s0, s1 of self.tracks, after the last update
 
     def state(self) -> dict:
         """The live tracks as plain data (JSON-able) for a checkpoint."""
-        return {"next_id": self._next_id,
-                "tracks": [{"id": t.id, "x": t.kf.x[:, 0].tolist(), "P": t.kf.P.tolist(), "extent": t.extent.tolist(),
+        return {"next_id": self._next_id, "frame": self.frame,
+                "tracks": [{"id": t.id, "last_hit_frame": t.last_hit_frame, "x": t.kf.x[:, 0].tolist(), "P": t.kf.P.tolist(), "extent": t.extent.tolist(),
                             "status": t.status, "hits": t.hits, "misses": t.misses, "radar_past": t.radar_past,
                             "past_feet_s": list(t.past_feet_s),
                             "radar_hits": t.radar_hits} for t in self.tracks]}
@@ -258,11 +274,23 @@ class GlassPlaneTracker:
             tracks.append(Track(int(t["id"]), kf, np.array(t["extent"], np.float64), status=t["status"],
                                 hits=int(t["hits"]), misses=int(t["misses"]), radar_past=int(t["radar_past"]),
                                 past_feet_s=[float(v) for v in t.get("past_feet_s", [])],
-                                radar_hits=int(t["radar_hits"])))
+                                radar_hits=int(t["radar_hits"]), last_hit_frame=int(t.get("last_hit_frame", 0))))
         self.tracks, self.removed, self._next_id = tracks, [], int(state["next_id"])
+        self.frame, self._geometry = int(state.get("frame", 0)), None
 
-    def confirmed(self) -> list[Track]:
-        return [t for t in self.tracks if t.status == "confirmed"]
+    def confirmed(self, near_xy: tuple[float, float] | None = None, within_m: float | None = None) -> list[Track]:
+        """Confirmed tracks; with ``near_xy`` only those whose pane comes within ``within_m`` of it."""
+        if near_xy is None or within_m is None:
+            return [t for t in self.tracks if t.status == "confirmed"]
+        near = _near(self._geometry_of_tracks(), near_xy, within_m)
+        return [t for t, n in zip(self.tracks, near) if n and t.status == "confirmed"]
+
+    def _geometry_of_tracks(self) -> np.ndarray:
+        """(N, 4) theta, d, s0, s1 of every track, computed once per update."""
+        if self._geometry is None or len(self._geometry) != len(self.tracks):
+            self._geometry = np.array([(t.kf.x[0, 0], t.kf.x[1, 0], t.extent[0], t.extent[1]) for t in self.tracks],
+                                      np.float64).reshape(-1, 4)
+        return self._geometry
 
     def update(self, measurements: list[PlaneMeasurement], view: View | None = None,
                radar=None, coarse_edges: bool = False) -> list[Track]:
@@ -275,23 +303,34 @@ class GlassPlaneTracker:
         """
         cfg = self.config
         q = np.diag([cfg.process_sigma_theta_rad ** 2, cfg.process_sigma_d_m ** 2])
-        for tr in self.tracks:
+        # Only panes within reach of this frame's view take part (predict, associate, misses, radar),
+        # so the per-frame cost follows the panes nearby, not every pane of a long session. A pane
+        # out of reach does not move (it is static), it only waits.
+        self.frame += 1
+        if view is None:
+            active = list(self.tracks)
+        else:
+            reach = view.max_range_m + cfg.max_extent_gap_m
+            near = _near(self._geometry_of_tracks(), view.sensor_xy, reach)
+            active = [t for t, n in zip(self.tracks, near) if n]
+        for tr in active:
             tr.kf.Q = q
             tr.kf.predict()
-        pairs = self._associate(measurements)
+        pairs = self._associate(measurements, active)
         matched = set()
         for ti, mi in pairs:
-            tr, m = self.tracks[ti], measurements[mi]
+            tr, m = active[ti], measurements[mi]
             self._camera_update(tr, m)
             matched.add(ti)
-        for ti, tr in enumerate(self.tracks):
+        for ti, tr in enumerate(active):
             if ti not in matched and view is not None and self._visible_fraction(tr, view) >= cfg.visible_fraction:
                 tr.misses += 1
         new = [self._new_track(measurements[mi]) for mi in sorted(set(range(len(measurements)))
                                                                    - {mi for _, mi in pairs})]
         if radar is not None and cfg.radar_update:
-            for tr in self.confirmed():
-                self._radar_update(tr, radar, coarse_edges)
+            for tr in active:
+                if tr.status == "confirmed":
+                    self._radar_update(tr, radar, coarse_edges)
         self.removed = []
         live = []
         for tr in self.tracks:
@@ -300,8 +339,13 @@ class GlassPlaneTracker:
             limit = cfg.delete_misses if tr.status == "confirmed" else cfg.tentative_misses
             if tr.status != "released" and tr.misses >= limit:
                 tr.status = "deleted"
+            # A tentative track not seen again for a while is noise, in view or not (out of view it
+            # would never count its misses, and a long session would pile them up).
+            if tr.status == "tentative" and self.frame - tr.last_hit_frame > cfg.tentative_max_age_frames:
+                tr.status = "deleted"
             (self.removed if tr.status in ("deleted", "released") else live).append(tr)
         self.tracks = live + new
+        self._geometry = None
         return list(self.tracks)
 
     # ---- steps -----------------------------------------------------------------------------------
@@ -320,10 +364,11 @@ class GlassPlaneTracker:
         gap = max(s0 - tr.extent[1], tr.extent[0] - s1, 0.0)
         return d2 if gap <= self.config.max_extent_gap_m else math.inf
 
-    def _associate(self, measurements: list[PlaneMeasurement]) -> list[tuple[int, int]]:
-        """Greedy nearest neighbour on gated Mahalanobis distance (few panes per frame)."""
-        cost = np.full((len(self.tracks), len(measurements)), math.inf)
-        for i, tr in enumerate(self.tracks):
+    def _associate(self, measurements: list[PlaneMeasurement], tracks: list[Track]) -> list[tuple[int, int]]:
+        """Greedy nearest neighbour on gated Mahalanobis distance (few panes per frame); pairs of
+        (index in ``tracks``, index in ``measurements``)."""
+        cost = np.full((len(tracks), len(measurements)), math.inf)
+        for i, tr in enumerate(tracks):
             for j, m in enumerate(measurements):
                 cost[i, j] = self._distance(tr, m)
         pairs = []
@@ -350,13 +395,14 @@ class GlassPlaneTracker:
         tr.extent = np.array([min(e[0], s0), max(e[1], s1), min(e[2], m.z0_m), max(e[3], m.z1_m)])
         tr.hits += 1
         tr.misses = 0
+        tr.last_hit_frame = self.frame
 
     def _new_track(self, m: PlaneMeasurement) -> Track:
         kf = ExtendedKalmanFilter(dim_x=2, dim_z=2)
         kf.x = m.z[:, None].astype(np.float64)
         kf.P = np.array(m.covariance, np.float64)
         self._next_id += 1
-        return Track(self._next_id - 1, kf, np.array([m.s0_m, m.s1_m, m.z0_m, m.z1_m]))
+        return Track(self._next_id - 1, kf, np.array([m.s0_m, m.s1_m, m.z0_m, m.z1_m]), last_hit_frame=self.frame)
 
     def _visible_fraction(self, tr: Track, view: View) -> float:
         """Fraction of the pane's length inside the camera's horizontal fov and range."""

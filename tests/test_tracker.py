@@ -181,3 +181,18 @@ def test_angle_wrap_near_pi_and_a_flipped_normal():
     # The same pane seen from its other side: (theta - pi, +3) is associated, not a new track.
     tracker.update([measurement(0.001, 3.0)])
     assert tracker.tracks == [track] and abs(track.d_m + 3.0) < 0.01
+
+
+def test_panes_out_of_reach_wait_and_stale_tentative_tracks_are_dropped(rng):
+    tracker = run_frames(GlassPlaneTracker(TrackerConfig()), rng, 5)
+    (pane,) = tracker.confirmed()
+    state = pane.state
+    far_view = View((SENSOR[0] + 50.0, SENSOR[1]), THETA + math.pi, math.radians(87), 6.0)
+    tracker.update([measurement(THETA, D + 60.0)], far_view)  # a one-off detection out there
+    assert len(tracker.tracks) == 2
+    assert tracker.confirmed(tuple(SENSOR), 6.5) == [pane]
+    assert tracker.confirmed(far_view.sensor_xy, 6.5) == []
+    for _ in range(TrackerConfig().tentative_max_age_frames + 1):
+        tracker.update([], far_view)
+    assert tracker.tracks == [pane] and pane.status == "confirmed"  # the noise went, the pane waited
+    assert np.array_equal(pane.state, state) and pane.misses == 0  # out of reach: neither predicted nor missed
