@@ -54,6 +54,8 @@ class GlassPoints:
         return None if self.plane is None else np.broadcast_to(self.plane.normal, (len(self.points_camera), 3))
 
 
+_SCORE_POINTS = 400  # RANSAC scores its hypotheses on this many points at most
+
 EMPTY = GlassPoints(np.zeros((0, 3), np.float32), None)
 
 
@@ -89,10 +91,13 @@ def fit_plane_ransac(points: np.ndarray, inlier_m: float, rng: np.random.Generat
 def _refine_best(points: np.ndarray, normals: np.ndarray, offsets: np.ndarray,
                  inlier_m: float) -> tuple[np.ndarray, float, np.ndarray] | None:
     """The hypothesis (rows of ``normals``, ``offsets``) with the most inliers, refined by least
-    squares on them: (normal, offset, inliers), or None with fewer inliers than the dimension."""
-    residuals = np.abs(points @ normals.T - offsets)  # (N, K)
+    squares on them: (normal, offset, inliers), or None with fewer inliers than the dimension.
+    Hypotheses are scored on at most ``_SCORE_POINTS`` evenly spaced points; the inliers are then
+    taken from all of them."""
+    score = points[:: max(1, -(-len(points) // _SCORE_POINTS))]
+    residuals = np.abs(score @ normals.T - offsets)  # (n, K)
     best = int(np.argmax((residuals < inlier_m).sum(axis=0)))
-    inliers = residuals[:, best] < inlier_m
+    inliers = np.abs(points @ normals[best] - offsets[best]) < inlier_m
     if inliers.sum() < points.shape[1]:
         return None
     p = points[inliers]
@@ -203,17 +208,21 @@ def _tracked_at_range(planes: tuple[Plane, ...], camera_from_radar: np.ndarray, 
     return best
 
 
-def _split_by_beam(mask: np.ndarray, beam_box_px: tuple[int, int, int, int], step: int) -> tuple[np.ndarray, np.ndarray]:
-    """(parts of ``mask`` that reach into the beam's box, the other parts), as full-size uint8 masks;
-    connected parts are found on the ``step`` grid."""
+def _split_by_beam(mask: np.ndarray, beam_box_px: tuple[int, int, int, int],
+                   step: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """(parts of ``mask`` that reach into the beam's box, the other parts or None when there are
+    none), as full-size uint8 masks; connected parts are found on the ``step`` grid."""
     mask_s = np.ascontiguousarray(mask[::step, ::step]).astype(np.uint8)
-    _, labels = cv2.connectedComponents(mask_s, connectivity=8)
+    count, labels = cv2.connectedComponents(mask_s, connectivity=8)
     u0, v0, u1, v1 = beam_box_px
     seen = np.unique(labels[-(-v0 // step):-(-v1 // step), -(-u0 // step):-(-u1 // step)])
-    inside_s = np.isin(labels, seen[seen > 0])
-    inside = np.zeros_like(mask, dtype=np.uint8)
+    seen = seen[seen > 0]
+    if len(seen) == count - 1:  # every part reaches into the beam
+        return mask, None
+    inside_s = np.isin(labels, seen)
+    inside = np.zeros(mask.shape, np.uint8)
     inside[::step, ::step] = inside_s
-    outside = np.zeros_like(inside)
+    outside = np.zeros(mask.shape, np.uint8)
     outside[::step, ::step] = mask_s.astype(bool) & ~inside_s
     return inside, outside
 
