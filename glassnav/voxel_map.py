@@ -301,7 +301,7 @@ class _Window:
     """
 
     def __init__(self, lo_m: np.ndarray, hi_m: np.ndarray, res: float, b: int):
-        self.res, self.b = res, b
+        self.res = res
         # One voxel of margin: every ray sample, endpoints included, lies at least a voxel inside.
         self.lo = (np.floor(lo_m / res).astype(np.int64) - 1) // b * b
         hi = (np.floor(hi_m / res).astype(np.int64) + 1) // b * b + b
