@@ -139,10 +139,12 @@ class GlassCostmap:
         clock.lap("segment")
 
         world_from_camera = world_from_base @ self._base_from_camera
+        # Confirmed panes within reach, as they stood before this frame (placement uses them twice).
+        nearby = self._confirmed_near(world_from_camera) if self.tracker is not None else []
         glass = glass_points(mask.astype(np.uint8), depth_m, range_m, cfg.camera, self._camera_from_radar,
                              cfg.glass_points, world_from_camera,
                              (cfg.glass_points.frame_min_height_m, cfg.grid.max_height_m),
-                             self._beam_box(range_m), self._tracked_planes(world_from_camera))
+                             self._beam_box(range_m), _camera_planes(nearby, world_from_camera))
         points_world = transform_points(world_from_camera, glass.points_camera.astype(np.float64))
         clock.lap("glass_points")
 
@@ -161,8 +163,8 @@ class GlassCostmap:
         with self._lock:
             weight = glass.weights(cfg.grid.guessed_glass_weight)
             if self.tracker is not None and cfg.tracker.extend_with_mask:
-                points_world, normal_xy, weight = self._extend_tracked(mask, depth_m, world_from_camera, glass,
-                                                                       points_world, normal_xy, weight)
+                points_world, normal_xy, weight = self._extend_tracked(
+                    nearby, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight)
             tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
             if self.tracker is not None:
                 tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
@@ -254,11 +256,10 @@ class GlassCostmap:
         return (confirmed, np.concatenate(points) if points else np.zeros((0, 3)),
                 np.concatenate(normals) if normals else np.zeros((0, 2)), np.concatenate(forget) if forget else None)
 
-    def _extend_tracked(self, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight):
+    def _extend_tracked(self, confirmed, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight):
         """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
         panes (glass_points.points_on_tracked_panes), with per-point normals when any were added, and
-        the points' evidence weights (added points: 1)."""
-        confirmed = self._confirmed_near(world_from_camera)
+        the points' evidence weights (added points: 1). confirmed: the panes within reach."""
         if not confirmed or not mask.any():
             return points_world, normal_xy, weight
         cfg = self.config
@@ -280,20 +281,6 @@ class GlassCostmap:
         g = self.config.grid
         reach = max(g.raytrace_max_range_m, g.obstacle_max_range_m) + self.config.tracker.max_extent_gap_m
         return self.tracker.confirmed(tuple(world_from_camera[:2, 3]), reach)
-
-    def _tracked_planes(self, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
-        """The confirmed panes (before this frame) as planes in the camera frame, normals away from it."""
-        if self.tracker is None:
-            return ()
-        rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
-        planes = []
-        for t in self._confirmed_near(world_from_camera):
-            n_world = np.array([np.cos(t.theta_rad), np.sin(t.theta_rad), 0.0])
-            n, offset = rotation.T @ n_world, t.d_m - float(n_world @ origin)
-            if offset < 0:
-                n, offset = -n, -offset
-            planes.append(Plane(n, offset, "tracked"))
-        return tuple(planes)
 
     def _beam_box(self, range_m: float | None) -> tuple[int, int, int, int] | None:
         """The radar's field of view in the image at ``range_m``, as the prior draws it."""
@@ -394,6 +381,19 @@ class GlassCostmap:
 
     def config_dict(self) -> dict:
         return dataclasses.asdict(self.config)
+
+
+def _camera_planes(tracks, world_from_camera: np.ndarray) -> tuple[Plane, ...]:
+    """Tracked vertical panes as planes in the camera frame, normals pointing away from it."""
+    rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
+    planes = []
+    for t in tracks:
+        n_world = np.array([np.cos(t.theta_rad), np.sin(t.theta_rad), 0.0])
+        n, offset = rotation.T @ n_world, t.d_m - float(n_world @ origin)
+        if offset < 0:
+            n, offset = -n, -offset
+        planes.append(Plane(n, offset, "tracked"))
+    return tuple(planes)
 
 
 def _quad_points(track, step_m: float, span_s: tuple[float, float] | None = None) -> np.ndarray:
