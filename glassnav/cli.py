@@ -100,6 +100,8 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--size", default=None, help="image size WxH, e.g. 320x240 (default: the scene's camera)")
     p.add_argument("--lighting", default=None, help="override the scene's lighting")
     p.add_argument("--seed", type=int, default=0, help="with --dataset: seed of the generator and the splits")
+    p.add_argument("--no-builtin", action="store_true", help="with --dataset: generated scenes only")
+    p.add_argument("--workers", type=int, default=1, help="with --dataset: render scenes in this many processes")
     p.add_argument("--list", action="store_true", help="list the built-in scenes")
     p.set_defaults(func=_simulate)
 
@@ -265,10 +267,10 @@ def _simulate(args) -> int:
     if args.dataset:
         from glassnav.sim.dataset import simulate_dataset
 
-        scenes = [library.builtin(n) for n in library.builtin_names()]
+        scenes = [] if args.no_builtin else [library.builtin(n) for n in library.builtin_names()]
         scenes += [library.generate(args.seed * 100_000 + i) for i in range(args.generated)]
         root = simulate_dataset(args.dataset, scenes, frames_per_scene=args.frames or 20, size=size,
-                                seed=args.seed, progress=not args.quiet)
+                                seed=args.seed, progress=not args.quiet, workers=args.workers)
         print(f"wrote {root}/{{train,val,test}}/{{images,radar_mask,gt_masks,depth}} and {root}/manifest.json")
         return 0
     if not (args.scene and args.out):

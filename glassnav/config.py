@@ -186,7 +186,7 @@ class GlassPointsConfig:
     see_through_margin_m: float = 0.10
     min_see_through_share: float = 0.5
     # Without a usable d_r, place each part of the mask on the vertical plane of its frame
-    # (glass_points.framed_panes), out to framed_max_range_m; the frame's depth counts from
+    # (placement.framed_panes), out to framed_max_range_m; the frame's depth counts from
     # frame_min_height_m (world z: above the floor) to the grid's max_height_m.
     # d_r places only the connected parts of the mask that reach into the radar's field of view.
     beam_parts_only: bool = True

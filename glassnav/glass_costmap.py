@@ -21,10 +21,12 @@ from glassnav.config import GlassnavConfig
 from glassnav.costmap import costmap_from_grid
 from glassnav.errors import ConfigError, InputError, ModelError
 from glassnav.geometry import as_world_from_base, depth_points_world, segment_points, transform_points
-from glassnav.glass_points import Plane, glass_points, points_on_tracked_panes
+from glassnav.glass_points import glass_points
 from glassnav.grid import OccupancyGrid, RadarBeam
 from glassnav.gridmap import GridMap
 from glassnav.inputs import check_rgb, depth_to_metres
+from glassnav.placement import points_on_tracked_panes
+from glassnav.planes import Plane
 from glassnav.prior import prior_range, radar_prior, radar_roi
 from glassnav.scan import ScanExtractor
 from glassnav.viz import NullVisualizer
@@ -258,7 +260,7 @@ class GlassCostmap:
 
     def _extend_tracked(self, confirmed, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight):
         """This frame's glass points plus the mask pixels it left unplaced that fall on confirmed
-        panes (glass_points.points_on_tracked_panes), with per-point normals when any were added, and
+        panes (placement.points_on_tracked_panes), with per-point normals when any were added, and
         the points' evidence weights (added points: 1). confirmed: the panes within reach."""
         if not confirmed or not mask.any():
             return points_world, normal_xy, weight

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from glassnav.config import CameraConfig, GlassPointsConfig
-from glassnav.glass_points import boresight_plane, fit_plane_ransac, glass_points, pixel_rays
+from glassnav.glass_points import glass_points
+from glassnav.planes import boresight_plane, fit_plane_ransac, pixel_rays
 
 CAM = CameraConfig()
 
@@ -136,7 +137,7 @@ def test_a_framed_part_that_depth_does_not_see_through_is_not_glass():
 
 
 def test_unplaced_glass_pixels_go_on_the_tracked_pane_their_rays_cross():
-    from glassnav.glass_points import points_on_tracked_panes
+    from glassnav.placement import points_on_tracked_panes
 
     # A tracked pane at world x = 3 m (theta 0: n = (1, 0), d = 3), known for y in [-0.5, 0.5] (s = y),
     # and a second one behind it at x = 4 m: each ray goes on the nearer.
@@ -204,7 +205,7 @@ def test_with_the_pose_the_frame_plane_is_made_vertical_through_its_boresight_cr
 
 
 def test_a_tracked_pane_that_meets_the_boresight_at_d_r_places_the_mask():
-    from glassnav.glass_points import Plane
+    from glassnav.planes import Plane
 
     depth = np.zeros((CAM.height, CAM.width), np.float32)  # no frame to fit
     yaw = math.radians(30)

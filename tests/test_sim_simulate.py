@@ -69,6 +69,18 @@ def test_dataset_in_the_reference_layout(tmp_path):
     assert cv2.imread(str(root / rec["split"] / "depth" / rec["file"]), -1).dtype == np.uint16
 
 
+def test_dataset_with_workers_is_the_same_dataset(tmp_path):
+    scenes = [_short(generate(s), 2) for s in range(3)]
+    kw = dict(frames_per_scene=2, lightings=("daylight", "dark"), size=(96, 72))
+    one = simulate_dataset(tmp_path / "one", scenes, **kw)
+    two = simulate_dataset(tmp_path / "two", scenes, workers=2, **kw)
+    assert (one / "manifest.json").read_text() == (two / "manifest.json").read_text()
+    for rec in json.loads((one / "manifest.json").read_text())["frames"]:
+        for sub in ("images", "radar_mask", "depth"):
+            a, b = (cv2.imread(str(r / rec["split"] / sub / rec["file"]), -1) for r in (one, two))
+            assert np.array_equal(a, b), (sub, rec["file"])
+
+
 def test_simulate_cli(tmp_path, capsys):
     assert main(["-q", "simulate", "--list"]) == 0
     assert "office_meeting_room" in capsys.readouterr().out
@@ -83,3 +95,13 @@ def test_simulate_cli(tmp_path, capsys):
     bad.write_text(json.dumps({**scene.to_dict(), "walls": [{"from": [0, 0], "to": [1, 0], "material": "jelly"}]}))
     assert main(["simulate", str(bad), str(tmp_path / "x")]) == 2
     assert "walls[0].material" in capsys.readouterr().err
+
+
+def test_simulate_dataset_cli_generated_scenes_only(tmp_path):
+    root = tmp_path / "d"
+    assert main(["-q", "simulate", "--dataset", str(root), "--no-builtin", "--generated", "3", "--frames", "1",
+                 "--size", "96x72", "--seed", "4", "--workers", "2"]) == 0
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert sorted(manifest["splits"]) == [f"generated_{400_000 + i}" for i in range(3)]
+    assert len(manifest["frames"]) == 3 * 5  # one frame per scene under each of the five lightings
+    assert manifest["camera"]["width"] == 96

@@ -52,44 +52,65 @@ def assign_splits(scenes: list[Scene], fractions: tuple[float, float, float] = (
 
 def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_scene: int = 20,
                      lightings: tuple[str, ...] = LIGHTING, size: tuple[int, int] | None = None,
-                     config: GlassnavConfig | None = None, seed: int = 0, progress: bool = False) -> Path:
-    """Render ``frames_per_scene`` frames of every scene under each lighting into ``root``."""
+                     config: GlassnavConfig | None = None, seed: int = 0, progress: bool = False,
+                     workers: int = 1) -> Path:
+    """Render ``frames_per_scene`` frames of every scene under each lighting into ``root``.
+
+    ``workers`` > 1 renders scenes in that many processes; every frame depends only on its scene,
+    lighting and index, so the files and the manifest are the same for any number of workers."""
     root = Path(root)
     config = config or GlassnavConfig()
     splits = assign_splits(scenes, seed=seed)
     for split in SPLITS:
         for sub in SUBDIRS:
             (root / split / sub).mkdir(parents=True, exist_ok=True)
-    records = []
     from tqdm import tqdm
 
-    bar = tqdm(total=len(scenes) * len(lightings) * frames_per_scene, unit="frame", disable=not progress)
-    for scene in scenes:
-        geometry = build(scene)
-        split = splits[scene.name]
-        for lighting in lightings:
-            lit = scene.with_lighting(lighting)
-            rig = Rig.for_scene(lit, size)
-            for i, world_from_base in enumerate(poses(lit, frames_per_scene)):
-                frame, iq = render_frame(geometry, lit, rig, world_from_base, i)
-                detection = detect(iq, rig.radar, config.peaks)
-                range_m = prior_range(detection, config.prior, config.peaks.method)
-                depth_m = frame.depth.astype(np.float32) * np.float32(rig.camera.depth_scale_m)
-                prior = radar_prior(depth_m, range_m, rig.camera, rig.camera_from_radar, config.prior,
-                                    rig.radar.beamwidth_deg)
-                stem = f"{scene.name}_{lighting}_{i:05d}"
-                out = root / split
-                write_png(out / "images" / f"{stem}.png", frame.rgb)
-                write_png(out / "radar_mask" / f"{stem}.png", prior.astype(np.uint8) * 255)
-                write_png(out / "gt_masks" / f"{stem}.png", frame.glass_mask.astype(np.uint8) * 255)
-                write_png(out / "depth" / f"{stem}.png", frame.depth)
-                records.append({"split": split, "file": f"{stem}.png", "scene": scene.name, "lighting": lighting,
-                                "low_light": lighting in LOW_LIGHT, "range_m": range_m,
-                                "glass_fraction": float(frame.glass_mask.mean())})
+    jobs = [(scene, root / splits[scene.name], lightings, frames_per_scene, size, config) for scene in scenes]
+    bar = tqdm(total=len(scenes), unit="scene", disable=not progress)
+    per_scene = []
+    if workers > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for records in pool.imap(_render_scene, jobs):
+                per_scene.append(records)
                 bar.update(1)
+    else:
+        for job in jobs:
+            per_scene.append(_render_scene(job))
+            bar.update(1)
     bar.close()
-    manifest = {"format": "glassnav-dataset", "version": 1, "splits": splits, "frames": records,
-                "camera": dataclasses.asdict(rig.camera), "lightings": list(lightings),
-                "config": dataclasses.asdict(config)}
+    manifest = {"format": "glassnav-dataset", "version": 1, "splits": splits,
+                "frames": [r for records, _ in per_scene for r in records],
+                "camera": per_scene[-1][1] if per_scene else None,
+                "lightings": list(lightings), "config": dataclasses.asdict(config)}
     (root / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     return root
+
+
+def _render_scene(job) -> tuple[list[dict], dict | None]:
+    """Render one scene under every lighting into its split folder: its manifest records and camera."""
+    scene, out, lightings, frames_per_scene, size, config = job
+    geometry = build(scene)
+    records, camera = [], None
+    for lighting in lightings:
+        lit = scene.with_lighting(lighting)
+        rig = Rig.for_scene(lit, size)
+        camera = dataclasses.asdict(rig.camera)
+        for i, world_from_base in enumerate(poses(lit, frames_per_scene)):
+            frame, iq = render_frame(geometry, lit, rig, world_from_base, i)
+            detection = detect(iq, rig.radar, config.peaks)
+            range_m = prior_range(detection, config.prior, config.peaks.method)
+            depth_m = frame.depth.astype(np.float32) * np.float32(rig.camera.depth_scale_m)
+            prior = radar_prior(depth_m, range_m, rig.camera, rig.camera_from_radar, config.prior,
+                                rig.radar.beamwidth_deg)
+            stem = f"{scene.name}_{lighting}_{i:05d}"
+            write_png(out / "images" / f"{stem}.png", frame.rgb)
+            write_png(out / "radar_mask" / f"{stem}.png", prior.astype(np.uint8) * 255)
+            write_png(out / "gt_masks" / f"{stem}.png", frame.glass_mask.astype(np.uint8) * 255)
+            write_png(out / "depth" / f"{stem}.png", frame.depth)
+            records.append({"split": out.name, "file": f"{stem}.png", "scene": scene.name, "lighting": lighting,
+                            "low_light": lighting in LOW_LIGHT, "range_m": range_m,
+                            "glass_fraction": float(frame.glass_mask.mean())})
+    return records, camera
