@@ -111,12 +111,14 @@ SKY_RGB, LAMP_RGB = np.array([0.80, 0.90, 1.00]), np.array([1.00, 0.97, 0.90])
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 
 
-def render(geometry: SceneGeometry, camera: CameraConfig, world_from_camera: np.ndarray, lighting: str,
-           rng: np.random.Generator, texture_seed: int = 0) -> CameraFrame:
-    """RGB, D455 depth, glass mask and true z-depth of one view; see the module docstring for the model."""
-    if lighting not in LIGHT_LEVELS:
-        raise ValueError(f"lighting: expected one of {sorted(LIGHT_LEVELS)}, got {lighting!r}")
-    level, baked = LIGHT_LEVELS[lighting], _baked(geometry)
+def render(geometry: SceneGeometry, camera: CameraConfig, world_from_camera: np.ndarray,
+           lighting: "str | LightLevel", rng: np.random.Generator, texture_seed: int = 0) -> CameraFrame:
+    """RGB, D455 depth, glass mask and true z-depth of one view; see the module docstring for the model.
+    ``lighting``: a name of :data:`LIGHT_LEVELS` or a :class:`LightLevel` of one's own."""
+    if not isinstance(lighting, LightLevel) and lighting not in LIGHT_LEVELS:
+        raise ValueError(f"lighting: expected one of {sorted(LIGHT_LEVELS)} or a LightLevel, got {lighting!r}")
+    level = lighting if isinstance(lighting, LightLevel) else LIGHT_LEVELS[lighting]
+    baked = _baked(geometry)
     h, w, n = camera.height, camera.width, camera.height * camera.width
     pose = np.asarray(world_from_camera, np.float64)
     eye = pose[:3, 3]

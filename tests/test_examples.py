@@ -1,0 +1,46 @@
+"""The examples run and do what they say (small inputs)."""
+
+import importlib.util
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from glassnav.sim import library
+from glassnav.sim.dataset import simulate_dataset
+from glassnav.sim.simulate import simulate_session
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def _example(name: str):
+    spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_nav_loop_builds_maps_and_skips_a_broken_frame(tmp_path):
+    session = simulate_session(library.builtin("glass_door_corridor"), tmp_path / "s", size=(160, 120), max_frames=8)
+    (session / "rgb" / "000003.png").write_bytes(b"not a png")
+    summary = _example("nav_loop").main([str(session), "--model", "none", "--out", str(tmp_path / "maps"),
+                                         "--publish-every", "2"])
+    assert summary["frames"] == 7
+    assert [index for index, _ in summary["skipped"]] == [3]
+    assert summary["occupied_cells"] > 0
+    assert (tmp_path / "maps" / "map.yaml").is_file() and (tmp_path / "maps" / "glass_mask.pgm").is_file()
+
+
+def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
+    scenes = [library.generate(s) for s in range(3)]
+    root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=2, lightings=("daylight", "dark"), size=(96, 72))
+    sweep = _example("darkness_sweep")
+    rows = sweep.main([str(root), "--factors", "1,0.1", "--model", "radar_overlay", "--out", str(tmp_path / "sweep")])
+    same = tmp_path / "sweep" / "x1" / "test" / "images"
+    names = sorted(p.name for p in same.glob("*.png"))
+    assert names and all("_dark_" in n for n in names)
+    for name in names:  # factor 1 is the dataset's own dark frame, noise draw included
+        assert np.array_equal(cv2.imread(str(same / name)), cv2.imread(str(root / "test" / "images" / name)))
+    assert rows[0.1]["mean_dn"] < 0.6 * rows[1.0]["mean_dn"]
+    assert rows[0.1]["radar_overlay"] == rows[1.0]["radar_overlay"]  # the radar does not depend on light
+    assert "| 0.1 |" in (tmp_path / "sweep" / "results.md").read_text()
