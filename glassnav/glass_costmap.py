@@ -121,7 +121,14 @@ class GlassCostmap:
         RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose.
         stamp_ns: the frame's time, only for the visualizer's time line.
         Raises InputError (the maps unchanged) when an argument is malformed.
+
+        numpy's BLAS runs on one thread meanwhile: the matrices here are small, and an idle BLAS
+        thread pool spins on the cores the network needs (on 2 cores it tripled the segmenter's time).
         """
+        with _blas_one_thread():
+            return self._update(rgb, depth, radar, pose, stamp_ns)
+
+    def _update(self, rgb, depth, radar, pose, stamp_ns) -> FrameResult:
         cfg = self.config
         clock = _Clock()
         rgb = check_rgb(rgb, cfg.camera)
@@ -424,3 +431,16 @@ class _Clock:
         now = time.perf_counter()
         self.laps[name] = (now - self._t) * 1e3
         self._t = now
+
+
+_BLAS = None
+
+
+def _blas_one_thread():
+    """A context that limits numpy's BLAS (OpenBLAS, MKL, BLIS) to one thread, restoring it after."""
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+
+        _BLAS = ThreadpoolController()
+    return _BLAS.limit(limits=1, user_api="blas")

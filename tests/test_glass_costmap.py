@@ -67,6 +67,25 @@ def test_a_segmenter_replaces_the_prior(setup):
     assert np.array_equal(result.glass_mask, gt)
 
 
+def test_numpy_blas_runs_on_one_thread_during_an_update_and_is_restored(setup):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    if not any(p["user_api"] == "blas" for p in threadpool_info()):
+        pytest.skip("numpy has no BLAS thread pool here")
+    config, (rgb, depth, iq, pose), gt = setup
+    seen = []
+
+    def segmenter(rgb_in, prior):
+        seen.extend(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+        return gt
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        GlassCostmap(config, segmenter=segmenter).update(rgb, depth, iq, pose)
+        after = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert seen and set(seen) == {1}
+    assert after and set(after) == {2}
+
+
 def test_uint16_and_float_depth_agree(setup):
     config, (rgb, depth, iq, pose), _ = setup
     a, b = GlassCostmap(config), GlassCostmap(config)
