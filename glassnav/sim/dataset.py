@@ -14,8 +14,10 @@ rendered under each requested lighting condition, so the test split holds a low-
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import multiprocessing
 import os
 from pathlib import Path
 
@@ -69,16 +71,10 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
     jobs = [(scene, root / splits[scene.name], lightings, frames_per_scene, size, config) for scene in scenes]
     bar = tqdm(total=len(scenes), unit="scene", disable=not progress)
     per_scene = []
-    if workers > 1:
-        import multiprocessing
-
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for records in pool.imap(_render_scene, jobs):
-                per_scene.append(records)
-                bar.update(1)
-    else:
-        for job in jobs:
-            per_scene.append(_render_scene(job))
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else contextlib.nullcontext()
+    with pool:
+        for records in (pool.imap(_render_scene, jobs) if workers > 1 else map(_render_scene, jobs)):
+            per_scene.append(records)
             bar.update(1)
     bar.close()
     manifest = {"format": "glassnav-dataset", "version": 1, "splits": splits,
