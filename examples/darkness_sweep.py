@@ -25,13 +25,7 @@ from glassnav.model.evaluate import evaluate, models_from_args
 from glassnav.sim import camera as sim_camera
 from glassnav.sim import library
 from glassnav.sim.geometry import build
-from glassnav.sim.simulate import Rig, poses, write_png
-
-
-def scene_of(name: str):
-    if name.startswith("generated_"):
-        return library.generate(int(name.split("_", 1)[1]))
-    return library.builtin(name)
+from glassnav.sim.simulate import Rig, poses, render_frame, write_png
 
 
 def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | None = None) -> Path:
@@ -49,15 +43,13 @@ def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | No
     for r in frames:
         by_scene.setdefault(r["scene"], []).append(r)
     for name, records in by_scene.items():
-        scene = scene_of(name).with_lighting("dark")
+        scene = library.resolve(name).with_lighting("dark")
         rig, geometry = Rig.for_scene(scene, size), build(scene)
         rendered = sum(r["scene"] == name and r["lighting"] == "dark" for r in manifest["frames"])
         trajectory = poses(scene, rendered)  # the poses the dataset rendered
         for r in records:
             i = int(Path(r["file"]).stem.rsplit("_", 1)[1])
-            rng = np.random.default_rng([scene.seed, i])  # the draw render_frame makes: the same noise
-            frame = sim_camera.render(geometry, rig.camera, trajectory[i] @ rig.base_from_camera, level, rng,
-                                      texture_seed=scene.seed)
+            frame, _ = render_frame(geometry, scene, rig, trajectory[i], i, lighting=level)  # same noise draw
             write_png(out / "test" / "images" / r["file"], frame.rgb)
             for sub in ("radar_mask", "gt_masks"):
                 shutil.copyfile(data_root / "test" / sub / r["file"], out / "test" / sub / r["file"])

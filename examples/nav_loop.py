@@ -18,9 +18,8 @@ import time
 import numpy as np
 
 import glassnav
+from glassnav.costmap import LETHAL_COST
 from glassnav.readers import FrameFailure
-
-LETHAL = 254  # nav2 costmap_2d's lethal obstacle cost
 
 
 def simulated_session(out_dir: str, frames: int) -> glassnav.Session:
@@ -55,7 +54,7 @@ def run(session: glassnav.Session, out_dir: str, model: str = "default", publish
             costs = costmap.costmap()  # what a planner gets: uint8 nav2 costs, 255 unknown
             d_r = "none" if result.range_m is None else f"{result.range_m:.2f} m"
             print(f"frame {frame.index:4d}: d_r {d_r:>7}, {int(result.glass_mask.sum()):6d} glass px, "
-                  f"{int((costs == LETHAL).sum()):5d} lethal cells, update {update_ms[-1]:.1f} ms")
+                  f"{int((costs == LETHAL_COST).sum()):5d} lethal cells, update {update_ms[-1]:.1f} ms")
     paths = costmap.export(out_dir)
     occupancy = costmap.occupancy()
     summary = {"frames": used, "skipped": skipped, "median_update_ms": float(np.median(update_ms)) if update_ms else None,

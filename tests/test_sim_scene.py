@@ -100,6 +100,7 @@ def test_builtin_library():
     assert any(g.kind == "mirror" for n in names for g in builtin(n).glass)
     with pytest.raises(SceneError, match="built-in scenes"):
         resolve("no_such_scene")
+    assert resolve("generated_7") == generate(7)  # the names dataset manifests list
 
 
 def test_generator_is_reproducible_and_varied():

@@ -26,9 +26,13 @@ def builtin(name: str) -> Scene:
 
 
 def resolve(name_or_path: str) -> Scene:
-    """A scene file path, or the name of a built-in scene."""
+    """A scene file path, the name of a built-in scene, or ``generated_<seed>`` (:func:`generate`'s
+    names, as dataset manifests list them)."""
     if name_or_path.endswith(".json") or "/" in name_or_path:
         return load_scene(name_or_path)
+    prefix, _, seed = name_or_path.partition("generated_")
+    if not prefix and seed.isdigit():
+        return generate(int(seed))
     return builtin(name_or_path)
 
 

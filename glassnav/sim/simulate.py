@@ -60,11 +60,13 @@ def poses(scene: Scene, max_frames: int | None = None) -> list[np.ndarray]:
     return [from_xy_yaw(*p) for p in xyyaw]
 
 
-def render_frame(geometry, scene: Scene, rig: Rig, world_from_base: np.ndarray, index: int):
-    """(CameraFrame, radar IQ) of one pose; deterministic in (scene.seed, index)."""
+def render_frame(geometry, scene: Scene, rig: Rig, world_from_base: np.ndarray, index: int, lighting=None):
+    """(CameraFrame, radar IQ) of one pose; deterministic in (scene.seed, index). ``lighting``: a
+    ``sim.camera.LightLevel`` (or name) instead of the scene's, with the same noise draw."""
     rng = np.random.default_rng([scene.seed, index])
     world_from_camera = world_from_base @ rig.base_from_camera
-    frame = sim_camera.render(geometry, rig.camera, world_from_camera, scene.lighting, rng, texture_seed=scene.seed)
+    frame = sim_camera.render(geometry, rig.camera, world_from_camera, lighting or scene.lighting, rng,
+                              texture_seed=scene.seed)
     iq = sim_radar.radar_frame(geometry, world_from_camera @ rig.camera_from_radar, rig.radar, rng)
     return frame, iq
 
