@@ -1,12 +1,13 @@
-"""How segmentation holds up as the light goes: the test split's ``dark`` frames re-rendered darker.
+"""How segmentation holds up as the light goes: the test split's ``dark`` frames re-rendered at other light.
 
 Takes a dataset written by ``glassnav simulate --dataset`` and re-renders the RGB of every ``dark``
 test frame (same pose, same sensor noise draw) with the ``dark`` light level's ambient and sky scaled
-by each ``--factors`` value (1 = the dataset's own ``dark``; lamps are off in ``dark``). Depth and the
+by each ``--factors`` value (1 = the dataset's own ``dark``, 1/20000 of daylight; lamps are off in
+``dark``; 50 gives 1/400 of daylight, where RGB alone still finds most glass). Depth and the
 radar do not depend on light, so the stored radar prior and ground truth are reused. Each factor's
 frames go into a reference-layout folder and ``glassnav evaluate`` scores the models on it.
 
-    python examples/darkness_sweep.py DATA --factors 1,0.3,0.1,0.05 --out runs/darkness
+    python examples/darkness_sweep.py DATA --factors 1,3,10,50 --out runs/darkness
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | No
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data_root")
-    parser.add_argument("--factors", default="1,0.3,0.1,0.05", help="comma list of light factors")
+    parser.add_argument("--factors", default="1,3,10,50", help="comma list of light factors")
     parser.add_argument("--model", action="append", metavar="NAME=PATH",
                         help="a model to score (repeatable; default: the shipped models)")
     parser.add_argument("--max-frames", type=int, default=None)

@@ -35,12 +35,12 @@ def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
     scenes = [library.generate(s) for s in range(3)]
     root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=2, lightings=("daylight", "dark"), size=(96, 72))
     sweep = _example("darkness_sweep")
-    rows = sweep.main([str(root), "--factors", "1,0.1", "--model", "radar_overlay", "--out", str(tmp_path / "sweep")])
+    rows = sweep.main([str(root), "--factors", "1,10", "--model", "radar_overlay", "--out", str(tmp_path / "sweep")])
     same = tmp_path / "sweep" / "x1" / "test" / "images"
     names = sorted(p.name for p in same.glob("*.png"))
     assert names and all("_dark_" in n for n in names)
     for name in names:  # factor 1 is the dataset's own dark frame, noise draw included
         assert np.array_equal(cv2.imread(str(same / name)), cv2.imread(str(root / "test" / "images" / name)))
-    assert rows[0.1]["mean_dn"] < 0.6 * rows[1.0]["mean_dn"]
-    assert rows[0.1]["radar_overlay"] == rows[1.0]["radar_overlay"]  # the radar does not depend on light
-    assert "| 0.1 |" in (tmp_path / "sweep" / "results.md").read_text()
+    assert rows[10.0]["mean_dn"] > 1.5 * rows[1.0]["mean_dn"]
+    assert rows[10.0]["radar_overlay"] == rows[1.0]["radar_overlay"]  # the radar does not depend on light
+    assert "| 10 |" in (tmp_path / "sweep" / "results.md").read_text()

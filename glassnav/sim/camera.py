@@ -34,8 +34,10 @@ RGB, in linear radiance (a white diffuse surface in daylight is about 1):
   Bloom: the over-exposed signal, blurred (sigma 2 % of the width) at half strength, added
   before clipping. Noise in electrons: full well 9000 e-, shot noise sqrt(N) and 3 e- read noise,
   both amplified by the gain; then clip, gamma 1/2.2, 8 bit. A clear pane in daylight darkens
-  red by about 3.5 DN against 1.3 DN of noise (and shows reflections); in 'dark' (ambient 1/400
-  of daylight, lamps off) by about 1.4 DN against 3.5 DN, so glass is hard to see in RGB alone.
+  red by about 3.5 DN against 1.3 DN of noise (and shows reflections); in 'dark' (ambient 1/20000
+  of daylight, lamps off; mean 6 DN) by about 0.2 DN against 6.4 DN, so glass is hard to see in RGB
+  alone. (An earlier 'dark' of 1/400 of daylight left 1.4 DN against 3.5 DN, and networks still
+  found the glass: averaged over a pane, that is plenty.)
 
 Depth, a D455 (active IR stereo, so independent of the lighting):
 
@@ -88,13 +90,14 @@ class LightLevel:
 
 
 #: daylight: bright ambient through windows, lamps on. indoor: the lamps dominate, evening outside.
-#: dim: lamps at a tenth, dusk. dark: lamps off at night, 1/400 of daylight. glare: daylight plus a
+#: dim: lamps at a tenth, dusk. dark: lamps off at night, 1/20000 of daylight (about 0.05 lux against
+#: 1000 lux of daylight indoors: a room lit only by a distant street lamp). glare: daylight plus a
 #: low sun and diffusers bright enough to saturate in reflections.
 LIGHT_LEVELS = {
     "daylight": LightLevel(ambient=0.8, lamp=0.3, panel=1.5, outside=1.3),
     "indoor": LightLevel(ambient=0.12, lamp=1.0, panel=3.0, outside=0.15),
     "dim": LightLevel(ambient=0.015, lamp=0.1, panel=0.4, outside=0.02),
-    "dark": LightLevel(ambient=0.002, lamp=0.0, panel=0.0, outside=0.002),
+    "dark": LightLevel(ambient=4e-5, lamp=0.0, panel=0.0, outside=4e-5),
     "glare": LightLevel(ambient=0.8, lamp=0.3, panel=6.0, outside=1.5, sun=30.0),
 }
 
