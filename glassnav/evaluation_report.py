@@ -26,7 +26,7 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
                threads: int = 2) -> dict:
     """Run the evaluation; write figures into ``figures_dir`` when given. Returns the rows and paths."""
     from glassnav.segmenter import Segmenter, SegmenterConfig, resolve_model_path
-    from glassnav.sim.library import builtin, builtin_names
+    from glassnav.sim.library import builtin_names, resolve
     from glassnav.sim.scene import LIGHTING
 
     weights = resolve_model_path("default")
@@ -34,7 +34,7 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
     lightings = tuple(lightings or LIGHTING)
     rows, figures = [], {}
     for name in scenes or builtin_names():
-        scene = builtin(name)
+        scene = resolve(name)  # a built-in name, generated_<seed> or a scene file
         # The scene's own lighting first: the figure shows that one.
         order = (scene.lighting,) + tuple(x for x in lightings if x != scene.lighting)
         scene_rows = evaluate_scene(scene, size, order, METHODS, segmenter, max_frames, keep_maps=True)

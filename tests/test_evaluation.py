@@ -146,3 +146,13 @@ def test_a_pane_held_beside_its_cells_leaves_no_gap_with_a_tolerance():
     assert glass_free_share(TRUTH, shifted, tolerance_cells=1) == 0.0  # ... with the pane held beside it
     holed = grid(occupied=WALL, glass=[(6, c) for c in range(2, 12) if c not in (5, 6, 7)])
     assert glass_free_share(TRUTH, holed, tolerance_cells=1) == pytest.approx(1 / 10)  # column 6: no neighbour
+
+
+def test_map_benchmark_takes_a_generated_scene_by_name():
+    from glassnav.evaluation_report import bench_maps
+
+    result = bench_maps(size=(160, 120), lightings=("daylight",), scenes=["generated_3"], max_frames=4, threads=1)
+    rows = {r["method"]: r for r in result["rows"]}
+    assert {r["scene"] for r in result["rows"]} == {"generated_3"}
+    assert {"depth_only", "prior", "model"} <= set(rows)
+    assert all(0.0 <= r["glass_recall"] <= 1.0 for r in rows.values() if r["glass_recall"] == r["glass_recall"])
