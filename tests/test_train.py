@@ -300,6 +300,9 @@ def test_evaluate_table_and_files(data_root, trained, tmp_path):
     assert overlay["tp"] == tp and overlay["recall"] == 1.0
     low = report["metrics"]["low_light"]["radar_overlay"]
     assert low["n_images"] == 2 and 0 < low["tp"] < overlay["tp"]
+    per_lighting = ev.evaluate(data_root, {"radar_overlay": "radar_overlay"}, splits=("dim", "dark"))
+    assert per_lighting["frames"] == {"dim": 1, "dark": 1}
+    assert sum(per_lighting["metrics"][x]["radar_overlay"]["tp"] for x in ("dim", "dark")) == low["tp"]
     md = (tmp_path / "eval" / "results.md").read_text()
     assert "F-beta" in md and "dataset-level IoU" in md and "low_light" in md
     saved = json.loads((tmp_path / "eval" / "results.json").read_text())

@@ -26,10 +26,12 @@ from torch import nn
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
+from glassnav.sim.scene import LIGHTING
 
 RADAR_OVERLAY = "radar_overlay"
-#: Subsets of the test split: name -> the manifest lightings it keeps (None: every frame).
-SUBSETS: dict[str, tuple[str, ...] | None] = {"mixed": None, "low_light": LOW_LIGHT}
+#: Subsets of the test split: name -> the manifest lightings it keeps (None: every frame); each
+#: lighting's name is a subset too (``dark``: the dark frames only).
+SUBSETS: dict[str, tuple[str, ...] | None] = {"mixed": None, "low_light": LOW_LIGHT, **{x: (x,) for x in LIGHTING}}
 SHIPPED = ("glassformer_b0_fast", "segformer_rgb_b0_fast")
 COLUMNS = (("iou", "IoU"), ("miou", "mIoU/img"), ("mae", "MAE"), ("f1", "F1"), ("fbeta", "F-beta 0.3"),
            ("ber", "BER"), ("ber_x100", "BER x100/img"))
@@ -105,8 +107,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
 
     ``models``: name -> a model file, an ``nn.Module`` with a ``default_card``, or ``'radar_overlay'``
     (default: :func:`default_models`). ``splits``: subsets of the test split, ``'mixed'`` (all frames)
-    and / or ``'low_light'`` (manifest lighting dim or dark; empty without a manifest).
-    ``thresholds``: also count pixels at these probability thresholds (``"sweep"``: subset -> model ->
+    and / or ``'low_light'`` (manifest lighting dim or dark; empty without a manifest), or one
+    lighting's name (``'dark'``). ``thresholds``: also count pixels at these probability thresholds (``"sweep"``: subset -> model ->
     threshold -> precision, recall, IoU, F2), to pick the threshold for the nav loop, where a missed
     glass pixel (the camera then clears the cell) costs more than a false one.
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
@@ -205,7 +207,8 @@ def markdown_report(report: dict[str, Any]) -> str:
     parts = [f"# Glass segmentation: {setup['data_root']} ({setup['data_split']} split)", "", report["table"],
              "Definitions (threshold 0.5 on the glass probability; TP, FP, FN, TN are pixel counts):", ""]
     parts += [f"- {label}: {DEFINITIONS[key]}" for key, label in COLUMNS]
-    parts += ["- mixed: every test frame; low_light: frames whose manifest lighting is dim or dark", "",
+    parts += ["- mixed: every test frame; low_light: frames whose manifest lighting is dim or dark; a lighting's "
+              "name: that lighting's frames", "",
               "The paper's columns: mIoU = IoU here, F-measure = F1, BER = BER (dataset-level, as the reference "
               "code computes them); F-beta 0.3 and BER x100/img are the per-image literature versions.", "",
               "Models:", ""]
@@ -233,7 +236,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-overlay", action="store_true", help=f"leave out {RADAR_OVERLAY} when --model is given")
     p.add_argument("--out", default="runs/evaluate", help="folder for results.md and results.json")
     p.add_argument("--split", default="test", choices=("train", "val", "test"), help="data split to score")
-    p.add_argument("--subsets", default="mixed,low_light", help="comma list of mixed, low_light")
+    p.add_argument("--subsets", default="mixed,low_light", help="comma list of mixed, low_light and lighting names (daylight, ..., dark)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
