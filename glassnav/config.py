@@ -143,10 +143,9 @@ class PriorConfig:
 #: The segmenter's probability threshold in the nav loop. A glass pixel missed costs more there than a
 #: false one (the camera then clears the cell; a false pixel still needs the radar's range and depth that
 #: sees past it), so it maximises F2 (recall weighted 4:1) on the validation split rather than IoU:
-#: `glassnav evaluate /work/data/sim_v3 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
-#: with the shipped weights gave F2 0.814, 0.819, 0.819, 0.817, 0.811, 0.787 (0.8185 at 0.25, 0.8193 at
-#: 0.3; 2026-12-13, docs/model.md).
-MASK_THRESHOLD = 0.3
+#: `glassnav evaluate /work/data/sim_v2 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
+#: with the shipped weights gave F2 0.816, 0.821, 0.818, 0.813, 0.803, 0.776 (2026-12-13, docs/model.md).
+MASK_THRESHOLD = 0.25
 
 
 @dataclass
