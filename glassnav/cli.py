@@ -122,7 +122,8 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--only", choices=("core", "model", "tracking", "maps", "scale", "render"), help="run one part only")
     p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md); figures go "
                    "into a figures/ folder beside it")
-    p.add_argument("--scenes", help="maps: comma list of scenes: built-in names, generated_<seed> or scene files (default: every built-in)")
+    p.add_argument("--scenes", help="maps: comma list of scenes: built-in names, generated_<seed> or scene "
+                   "files (default: every built-in)")
     p.add_argument("--max-frames", type=int, help="maps: at most this many frames per scene")
     p.set_defaults(func=_bench)
     return parser

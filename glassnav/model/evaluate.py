@@ -108,9 +108,10 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     ``models``: name -> a model file, an ``nn.Module`` with a ``default_card``, or ``'radar_overlay'``
     (default: :func:`default_models`). ``splits``: subsets of the test split, ``'mixed'`` (all frames)
     and / or ``'low_light'`` (manifest lighting dim or dark; empty without a manifest), or one
-    lighting's name (``'dark'``). ``thresholds``: also count pixels at these probability thresholds (``"sweep"``: subset -> model ->
-    threshold -> precision, recall, IoU, F2), to pick the threshold for the nav loop, where a missed
-    glass pixel (the camera then clears the cell) costs more than a false one.
+    lighting's name (``'dark'``). ``thresholds``: also count pixels at these probability
+    thresholds (``"sweep"``: subset -> model -> threshold -> precision, recall, IoU, F2), to pick
+    the threshold for the nav loop, where a missed glass pixel (the camera then clears the cell)
+    costs more than a false one.
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
     "definitions", "setup"}``; with ``out`` also writes out/results.md and out/results.json."""
     root = Path(data_root)
@@ -236,7 +237,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-overlay", action="store_true", help=f"leave out {RADAR_OVERLAY} when --model is given")
     p.add_argument("--out", default="runs/evaluate", help="folder for results.md and results.json")
     p.add_argument("--split", default="test", choices=("train", "val", "test"), help="data split to score")
-    p.add_argument("--subsets", default="mixed,low_light", help="comma list of mixed, low_light and lighting names (daylight, ..., dark)")
+    p.add_argument("--subsets", default="mixed,low_light",
+                   help="comma list of mixed, low_light and lighting names (daylight, ..., dark)")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")

@@ -71,9 +71,9 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
     jobs = [(scene, root / splits[scene.name], lightings, frames_per_scene, size, config) for scene in scenes]
     bar = tqdm(total=len(scenes), unit="scene", disable=not progress)
     per_scene = []
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else contextlib.nullcontext()
-    with pool:
-        for records in (pool.imap(_render_scene, jobs) if workers > 1 else map(_render_scene, jobs)):
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+    with pool or contextlib.nullcontext():
+        for records in (pool.imap if pool else map)(_render_scene, jobs):
             per_scene.append(records)
             bar.update(1)
     bar.close()
