@@ -93,6 +93,9 @@ def bench_model(frames: int = 12, repeats: int = 10, threads: int = 2) -> dict:
     mask_t = (torch.rand(1, 1, h, w) > 0.5).float()
     with torch.inference_mode():
         out["default_torch_ms"] = _time_ms(lambda: segmenter._model(rgb_t, mask_t), repeats)
+        segmenter._model.head_before_resize = False  # the same weights, the decoder as published
+        out["default_published_ms"] = _time_ms(lambda: segmenter._model(rgb_t, mask_t), repeats)
+        segmenter._model.head_before_resize = True
     out["default_input"] = [h, w]
     onnx_dir = tempfile.TemporaryDirectory()
     onnx_segmenter = None
@@ -111,6 +114,8 @@ def bench_model(frames: int = 12, repeats: int = 10, threads: int = 2) -> dict:
     rgb402, mask402 = torch.rand(1, 3, 402, 402), (torch.rand(1, 1, 402, 402) > 0.5).float()
     with torch.inference_mode():
         out["reference_b2_ms"] = _time_ms(lambda: reference(rgb402, mask402), max(3, repeats // 3), warmup=1)
+        reference.head_before_resize = True
+        out["b2_collapsed_ms"] = _time_ms(lambda: reference(rgb402, mask402), max(3, repeats // 3), warmup=1)
     # The whole update on 640 x 480 frames with the default model.
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
@@ -149,8 +154,15 @@ def model_markdown(result: dict, command: str) -> str:
              "| graph | input (H x W) | PyTorch | ONNX Runtime |", "| --- | --- | --- | --- |",
              f"| `glassformer_b0_fast` (the fast default variant) | {h} x {w} | {result['default_torch_ms']:.1f} ms "
              f"({1e3 / result['default_torch_ms']:.1f} fps) | {onnx} |",
+             f"| the same weights, decoder as published | {h} x {w} | {result['default_published_ms']:.1f} ms "
+             f"({1e3 / result['default_published_ms']:.1f} fps) | - |",
              f"| reference GlassFormer-B2, decoder as published | 402 x 402 | {result['reference_b2_ms']:.0f} ms "
-             f"({1e3 / result['reference_b2_ms']:.1f} fps) | - |", "",
+             f"({1e3 / result['reference_b2_ms']:.1f} fps) | - |",
+             f"| GlassFormer-B2, decoder collapsed (our default order) | 402 x 402 | {result['b2_collapsed_ms']:.0f} ms "
+             f"({1e3 / result['b2_collapsed_ms']:.1f} fps) | - |", "",
+             "The default order computes the decoder as one linear map per stage applied at the stage's own "
+             "size (`GlassFormer.stage_logit_maps`): the published decoder has no activation, so this gives "
+             "the same logits within float rounding (tests/test_model.py checks 1e-5).", "",
              f"Whole `GlassCostmap.update` with `glassformer_b0_fast` (PyTorch backend) on 640 x 480 frames: "
              f"**{result['update_ms']:.1f} ms ({result['update_hz']:.1f} Hz)**, of which the segmenter "
              f"{result['segment_ms']:.1f} ms. Goal 20 Hz: {'met' if result['update_hz'] >= 20 else 'NOT met'}."]

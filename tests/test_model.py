@@ -196,6 +196,36 @@ def test_head_before_resize_gives_the_same_logits(size):
     assert (first - reference).abs().max() < 1e-5 * max(1.0, float(reference.abs().max()))
 
 
+def test_collapsed_decoder_is_the_product_of_its_layers():
+    """stage_logit_maps: head . fuse block . mlp per stage, checked on one-hot stage features."""
+    torch.manual_seed(0)
+    model = randomize_(create_model("segformer_rgb_b0_fast")).eval()
+    weights, bias = model.stage_logit_maps()
+    width = model.decoder_width
+    head, fuse = model.head.weight.reshape(width), model.fuse.weight.reshape(width, 4 * width)
+    for s, mlp in enumerate(model.mlps):
+        expected = head @ fuse[:, s * width:(s + 1) * width] @ mlp.weight
+        assert torch.allclose(weights[s], expected, atol=1e-6)
+    zeros = [torch.zeros(1, c, 4, 4) for c in model.encoder.hidden_sizes]
+    with torch.no_grad():
+        constant = model.decode(zeros, (8, 8))
+    assert torch.allclose(constant, bias.expand(1, 1, 8, 8), atol=1e-6)
+
+
+def test_token_convolutions_match_plain_conv2d():
+    from glassnav.model.mit import _conv_on_tokens, _tokens_to_map
+
+    torch.manual_seed(0)
+    tokens = torch.randn(2, 6 * 10, 16, requires_grad=True)
+    for conv in (torch.nn.Conv2d(16, 16, 3, padding=1, groups=16), torch.nn.Conv2d(16, 16, 2, stride=2)):
+        grid = _tokens_to_map(tokens, 6, 10)
+        got, reference = _conv_on_tokens(conv, grid), conv(grid.contiguous())
+        assert got.shape == reference.shape
+        assert (got - reference).abs().max() < 1e-5
+        got.sum().backward()
+        assert conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
+
+
 def test_radar_attention_follows_the_equations():
     torch.manual_seed(0)
     attn = randomize_(RadarAttention(16)).eval()

@@ -86,11 +86,41 @@ class _SegFormerBase(nn.Module):
     def decode(self, features: list[torch.Tensor], out_size: tuple[int, int]) -> torch.Tensor:
         """Stage maps -> logits (B, 1, *out_size).
 
-        Per stage a Linear(C_s, width) on the tokens, bilinear resize to stage 0's size, concatenation
-        in stage order, the 1x1 ``fuse``, then the 1x1 ``head`` and the resize to ``out_size`` in either
-        order: bilinear weights are linear and sum to one, so both orders agree up to float rounding,
-        and the head first (the default) resizes one channel instead of ``width``.
+        As published: per stage a Linear(C_s, width) on the tokens, bilinear resize to stage 0's size,
+        concatenation in stage order, the 1x1 ``fuse``, a bilinear resize to ``out_size``, the 1x1
+        ``head`` (``head_before_resize=False``). Every step is linear and bilinear weights sum to one,
+        so the default (``head_before_resize=True``) computes the same logits in another order: the
+        three linear maps of each stage are multiplied into one (C_s -> 1) map applied at the stage's
+        own size, and only one channel per stage is resized (see ``stage_logit_maps``).
         """
+        if not self.head_before_resize:
+            return self._decode_as_published(features, out_size)
+        weights, bias = self.stage_logit_maps()
+        h0, w0 = features[0].shape[-2:]
+        x = bias.reshape(1, 1, 1, 1)
+        for s, (feature, weight) in enumerate(zip(features, weights)):
+            y = F.conv2d(feature, weight.reshape(1, -1, 1, 1))
+            if s > 0:
+                y = F.interpolate(y, size=(h0, w0), mode="bilinear", align_corners=False)
+            x = x + y
+        return F.interpolate(x, size=out_size, mode="bilinear", align_corners=False)
+
+    def stage_logit_maps(self) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The decoder as one linear map per stage: weights (C_s,) and one bias, with
+        logits = resize(sum_s resize_0(weight_s . F_s) + bias). weight_s = head . fuse_s . mlps[s]
+        where fuse_s is the block of ``fuse``'s input channels that holds stage s."""
+        width = self.decoder_width
+        head = self.head.weight.reshape(1, width)
+        through_fuse = head @ self.fuse.weight.reshape(width, 4 * width)  # (1, 4 * width)
+        bias = head @ self.fuse.bias + self.head.bias
+        weights = []
+        for s, mlp in enumerate(self.mlps):
+            block = through_fuse[:, s * width:(s + 1) * width]
+            weights.append((block @ mlp.weight).reshape(-1))
+            bias = bias + block @ mlp.bias
+        return weights, bias.reshape(())
+
+    def _decode_as_published(self, features: list[torch.Tensor], out_size: tuple[int, int]) -> torch.Tensor:
         h0, w0 = features[0].shape[-2:]
         maps = []
         for s, (feature, mlp) in enumerate(zip(features, self.mlps)):
@@ -100,8 +130,6 @@ class _SegFormerBase(nn.Module):
                 y = F.interpolate(y, size=(h0, w0), mode="bilinear", align_corners=False)
             maps.append(y)
         x = self.fuse(torch.cat(maps, dim=1))
-        if self.head_before_resize:
-            return F.interpolate(self.head(x), size=out_size, mode="bilinear", align_corners=False)
         return self.head(F.interpolate(x, size=out_size, mode="bilinear", align_corners=False))
 
     @staticmethod

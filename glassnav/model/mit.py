@@ -73,6 +73,14 @@ def _map_to_tokens(x: torch.Tensor) -> torch.Tensor:
     return x.flatten(2).transpose(1, 2)
 
 
+def _conv_on_tokens(conv: nn.Conv2d, x: torch.Tensor) -> torch.Tensor:
+    """``conv`` on a token grid from ``_tokens_to_map`` (a channels-last view, no copy). The weight is
+    given channels-last too: oneDNN then keeps the layout instead of converting the input, which makes
+    the depthwise convolutions up to 20x faster on a CPU. The same numbers as ``conv(x)``."""
+    weight = conv.weight.to(memory_format=torch.channels_last)
+    return F.conv2d(x, weight, conv.bias, conv.stride, conv.padding, conv.dilation, conv.groups)
+
+
 class DropPath(nn.Module):
     """Stochastic depth: during training drop a residual branch per sample with probability ``p``."""
 
@@ -130,7 +138,7 @@ class EfficientSelfAttention(nn.Module):
         b, n, c = x.shape
         kv = x
         if self.sr_ratio > 1:
-            kv = self.layer_norm(_map_to_tokens(self.sr(_tokens_to_map(x, h, w))))
+            kv = self.layer_norm(_map_to_tokens(_conv_on_tokens(self.sr, _tokens_to_map(x, h, w))))
         q, k, v = self._heads(self.query(x)), self._heads(self.key(kv)), self._heads(self.value(kv))
         # Scores Q K^T / sqrt(C / heads), softmax over keys (SDPA's default scale is exactly that).
         out = F.scaled_dot_product_attention(q, k, v)
@@ -168,7 +176,7 @@ class DepthwiseConv(nn.Module):
         self.dwconv = nn.Conv2d(channels, channels, 3, padding=1, groups=channels)
 
     def forward(self, x: torch.Tensor, h: int, w: int) -> torch.Tensor:
-        return _map_to_tokens(self.dwconv(_tokens_to_map(x, h, w)))
+        return _map_to_tokens(_conv_on_tokens(self.dwconv, _tokens_to_map(x, h, w)))
 
 
 class MixFFN(nn.Module):
