@@ -97,14 +97,18 @@ def sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPoints
                   empty_passes: bool = True) -> bool:
     """Does depth look past the plane at d_r over the mask? Glass is where it does (or reads nothing).
 
-    When most glass pixels with valid depth end at or before the plane, the radar's echo comes from
-    the surface depth sees (a wall behind a pane whose specular point is out of the beam): d_r is not
-    the pane's range, and placing the mask there would put glass on that surface.
+    When most mask pixels whose depth reaches the plane end on it (within ``see_through_margin_m``)
+    rather than past it, the radar's echo comes from the surface depth sees (a wall behind a pane
+    whose specular point is out of the beam): d_r is not the pane's range, and placing the mask there
+    would put glass on that surface. Pixels whose depth ends clearly before the plane say nothing
+    about d_r: they are a nearer object the mask spilled onto (a floor, a frame, a box), and they are
+    not placed anyway; counting them let an over-wide mask veto a pane that depth sees through.
     """
-    valid = depth_m > 0
-    if valid.sum() < config.min_frame_points:
+    margin = config.see_through_margin_m
+    reaches = depth_m >= plane_z_m - margin  # False for 0 / NaN (no depth) too
+    if reaches.sum() < config.min_frame_points:
         return empty_passes
-    past = depth_m[valid] > plane_z_m[valid] + config.see_through_margin_m
+    past = depth_m[reaches] > plane_z_m[reaches] + margin
     return float(past.mean()) >= config.min_see_through_share
 
 

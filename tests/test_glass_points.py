@@ -217,3 +217,19 @@ def test_a_tracked_pane_that_meets_the_boresight_at_d_r_places_the_mask():
     assert np.abs(result.points_camera @ n - near.offset_m).max() < 1e-5
     other = glass_points(_mask(), depth, 2.5, CAM, np.eye(4), GlassPointsConfig(), tracked_planes=(far,))
     assert other.plane.source == "boresight"
+
+
+def test_a_mask_spilling_onto_a_nearer_floor_keeps_the_pane_it_sees_through():
+    """Depth 6 m through the pane at d_r = 2.5 m; the mask also covers more of the image (a floor at
+    1.5 m) than the pane. Those pixels end before the plane: no evidence against d_r, and not placed."""
+    cfg = GlassPointsConfig(plane_fit=False)
+    depth = np.full((CAM.height, CAM.width), 6.0, np.float32)
+    mask = _mask(v0=100, v1=400)
+    depth[240:400] = 1.5  # the lower part of the mask is a floor nearer than the plane
+    result = glass_points(mask, depth, 2.5, CAM, np.eye(4), cfg)
+    assert len(result.points_camera) == (140 // 4) * (120 // 4)  # rows 100..239 only
+    assert result.points_camera[:, 2] == pytest.approx(2.5, abs=1e-5)
+    # A surface at d_r under most of the mask still means the echo is that surface: nothing placed.
+    depth[100:240] = 2.5
+    depth[100:130] = 6.0
+    assert len(glass_points(mask, depth, 2.5, CAM, np.eye(4), cfg).points_camera) == 0
