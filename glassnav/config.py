@@ -154,8 +154,8 @@ class ModelConfig:
     models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
     ``'none'``: the radar prior is the glass mask.
 
-    The shipped model is the default: over every built-in scene and lighting it holds 92.2 % of the
-    glass against the prior's 86.8 %, with 1.9 % against 1.7 % false obstacles (docs/benchmarks.md).
+    The shipped model is the default: over every built-in scene and lighting it holds 96.6 % of the
+    glass against the prior's 87.1 %, with 2.2 % against 1.7 % false obstacles (docs/benchmarks.md).
     """
 
     path: str = "default"
@@ -181,8 +181,9 @@ class GlassPointsConfig:
     plane_inlier_m: float = 0.03
     plane_consistency_m: float = 0.15  # fitted plane must meet the boresight within this of d_r
     max_tilt_deg: float = 45.0  # fitted normal within this of the boresight
-    # A frame's mask is placed at d_r only if at least this share of its pixels with valid depth see
-    # more than see_through_margin_m past the plane (else d_r is the surface depth sees, not glass).
+    # A frame's mask is placed at d_r only if at least this share of its pixels whose depth reaches
+    # the plane see more than see_through_margin_m past it (else d_r is the surface depth sees, not
+    # glass); pixels ending before the plane are a nearer surface the mask spilled onto, not a vote.
     see_through_margin_m: float = 0.10
     min_see_through_share: float = 0.5
     # Without a usable d_r, place each part of the mask on the vertical plane of its frame

@@ -212,6 +212,19 @@ def test_collapsed_decoder_is_the_product_of_its_layers():
     assert torch.allclose(constant, bias.expand(1, 1, 8, 8), atol=1e-6)
 
 
+def test_collapsed_decoder_is_as_close_to_exact_arithmetic_as_the_published_order():
+    torch.manual_seed(0)
+    model = randomize_(create_model("glassformer_b0_fast")).eval()
+    rgb, mask = inputs(1, 96, 128)
+    with torch.inference_mode():
+        features = [model._radar(s, f, mask) for s, f in enumerate(model.encoder(rgb))]
+        collapsed = model.decode(features, (96, 128)).double()
+        published = model._decode_as_published(features, (96, 128)).double()
+        exact = model.double()._decode_as_published([f.double() for f in features], (96, 128))
+    err_collapsed, err_published = (collapsed - exact).abs().max(), (published - exact).abs().max()
+    assert err_collapsed <= 2 * err_published + 1e-6
+
+
 def test_token_convolutions_match_plain_conv2d():
     from glassnav.model.mit import _conv_on_tokens, _tokens_to_map
 
