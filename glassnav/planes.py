@@ -105,7 +105,8 @@ def sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPoints
     not placed anyway; counting them let an over-wide mask veto a pane that depth sees through.
     """
     margin = config.see_through_margin_m
-    reaches = depth_m >= plane_z_m - margin  # False for 0 / NaN (no depth) too
+    with np.errstate(invalid="ignore"):
+        reaches = (depth_m > 0) & (depth_m >= plane_z_m - margin)  # False for 0 / NaN: no depth
     if reaches.sum() < config.min_frame_points:
         return empty_passes
     past = depth_m[reaches] > plane_z_m[reaches] + margin
