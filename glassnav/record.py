@@ -62,7 +62,7 @@ class _LatestRadar:
 
     def __init__(self, radar):
         self.radar, self.frame, self.count, self.error = radar, None, 0, None
-        self._lock, self._stop = threading.Lock(), threading.Event()
+        self._lock, self._stop, self.first = threading.Lock(), threading.Event(), threading.Event()
         self._thread = threading.Thread(target=self._run, name="glassnav-radar", daemon=True)
         self._thread.start()
 
@@ -72,9 +72,22 @@ class _LatestRadar:
                 frame = self.radar.read()
             except Exception as exc:  # the sensor's own errors; reported by the main loop
                 self.error = exc
+                self.first.set()
                 return
             with self._lock:
                 self.frame, self.count = frame, self.count + 1
+            self.first.set()
+
+    def wait_first(self, timeout_s: float, stop: threading.Event) -> None:
+        """Block until the radar's first frame (or its error, or ``stop``); GlassnavError after
+        ``timeout_s`` without one."""
+        deadline = time.monotonic() + timeout_s
+        while not self.first.wait(0.05):
+            if stop.is_set():
+                return
+            if time.monotonic() >= deadline:
+                raise GlassnavError(f"radar: no frame within {timeout_s:g} s of starting it; check that it is "
+                                    "connected and configured")
 
     def latest(self):
         with self._lock:
@@ -87,8 +100,12 @@ class _LatestRadar:
 
 def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, camera_from_radar=None,
            max_frames: int | None = None, max_seconds: float | None = None, max_radar_age_ms: float = 100.0,
-           clock=time.monotonic, now_ns=time.time_ns) -> RecordSummary:
-    """Record until ``max_frames``, ``max_seconds``, the end of the camera's input, or SIGINT/SIGTERM."""
+           clock=time.monotonic, now_ns=time.time_ns, radar_start_timeout_s: float = 10.0) -> RecordSummary:
+    """Record until ``max_frames``, ``max_seconds``, the end of the camera's input, or SIGINT/SIGTERM.
+
+    The camera is first read once the radar has delivered a frame (at most ``radar_start_timeout_s``
+    later), so its start-up does not cost the first camera frames (all of them, for a short playback).
+    """
     out = Path(out_dir)
     if (out / "frames.csv").exists():
         raise GlassnavError(f"{out}: already holds a recording (frames.csv); choose an empty folder")
@@ -104,6 +121,7 @@ def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, cam
                 open(out / "radar_flags.csv", "w", newline="") as flags_file:
             flags = csv.writer(flags_file)
             flags.writerow(FLAG_COLUMNS)
+            reader.wait_first(radar_start_timeout_s, stop)
             summary.stopped_by = _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock,
                                        now_ns, max_frames, max_seconds, max_radar_age_ms * 1e6)
     finally:

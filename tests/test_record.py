@@ -165,3 +165,31 @@ def test_glassnav_record_from_a_realsense_recording_and_the_mock_xm125(tmp_path,
     assert session.radar.start_point == 120 and session.radar.step_length == 24  # the paper's configuration
     assert session.camera.width == 32 and session.camera.fx == 30.0  # from the recording
     assert "frames written" in capsys.readouterr().out
+
+
+class SlowStartRadar(FakeRadar):
+    """A radar whose first frame takes ``first_s`` (start-up, calibration)."""
+
+    def __init__(self, camera, first_s: float):
+        super().__init__(camera)
+        self.first_s = first_s
+
+    def read(self):
+        import time
+
+        if self.n == 0:
+            time.sleep(self.first_s)
+        return super().read()
+
+
+def test_a_slow_radar_start_costs_no_camera_frames(tmp_path):
+    camera = FakeCamera(count=3)  # a short playback, read as fast as it goes
+    summary = record(tmp_path / "rec", camera, SlowStartRadar(camera, 0.3), max_radar_age_ms=1000)
+    assert summary.camera_frames == 3 and summary.frames == 3 and summary.no_radar == 0
+
+
+def test_a_radar_that_never_delivers_is_a_clear_error(tmp_path):
+    camera = FakeCamera(count=3)
+    with pytest.raises(GlassnavError, match=r"radar: no frame within 0.1 s"):
+        record(tmp_path / "rec", camera, SlowStartRadar(camera, 0.6), radar_start_timeout_s=0.1)
+    assert camera.n == 0  # the camera was never read
