@@ -172,6 +172,19 @@ def test_augmentation_moves_image_and_masks_together(data_root, tmp_path):
     assert x.shape == (3, 64, 64) and 0.0 <= float(x.min()) and float(x.max()) <= 1.0
 
 
+def test_radar_drop_empties_the_prior_of_about_that_share_of_samples(data_root):
+    from glassnav.model.train import TrainConfig
+
+    torch.manual_seed(0)
+    ds = SegDataset(data_root, "train", SIZE, augment=True, card=CARD, augment_config=AugmentConfig(radar_drop_p=0.5))
+    empty = [float(ds[i % len(ds)]["radar_mask"].sum()) == 0 for i in range(200)]
+    assert 0.35 < np.mean(empty) < 0.65  # every frame of this dataset has a prior to begin with
+    kept = SegDataset(data_root, "train", SIZE, augment=True, card=CARD)
+    assert all(float(kept[i]["radar_mask"].sum()) > 0 for i in range(len(kept)))
+    with pytest.raises(Exception, match="radar_drop_p"):
+        TrainConfig(data_root=str(data_root), radar_drop_p=1.5).validate()
+
+
 def test_normalisation_follows_the_card():
     rgb01 = np.zeros((2, 2, 3), np.float32)
     rgb01[..., 0] = 1.0  # pure red
@@ -315,3 +328,25 @@ def test_evaluate_table_and_files(data_root, trained, tmp_path):
                               "--out", str(tmp_path / "cli"), "--no-progress"])
     assert ev.run(args) == 0
     assert json.loads((tmp_path / "cli" / "results.json").read_text())["metrics"]["mixed"].keys() == {"gf", "radar_overlay"}
+
+
+def test_evaluate_with_an_empty_prior_takes_the_radar_away(data_root, tmp_path):
+    from glassnav.model import evaluate as ev
+
+    class PriorEcho(torch.nn.Module):
+        """Logits that are the radar prior itself: the overlay's score with it, nothing without."""
+
+        default_card = {"input_size": [48, 64], "rgb_order": "rgb", "scale": 1 / 255, "mean": None, "std": None,
+                        "radar": True}
+
+        def forward(self, rgb, radar_mask):
+            return 20.0 * (radar_mask - 0.5)
+
+    models = {"echo": PriorEcho(), "radar_overlay": "radar_overlay"}
+    given = ev.evaluate(data_root, models)["metrics"]["mixed"]
+    assert given["echo"]["tp"] == given["radar_overlay"]["tp"] > 0
+    ablated = ev.evaluate(data_root, models, empty_prior=True, out=tmp_path / "eval")
+    assert ablated["metrics"]["mixed"]["echo"]["tp"] == 0
+    assert ablated["metrics"]["mixed"]["radar_overlay"]["tp"] == given["radar_overlay"]["tp"]
+    assert ablated["setup"]["empty_prior"] is True
+    assert "EMPTY radar prior" in (tmp_path / "eval" / "results.md").read_text()

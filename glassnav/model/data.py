@@ -50,6 +50,9 @@ class AugmentConfig:
     noise_p: float = 0.5
     noise_sigma_max: float = 0.02  # Gaussian read noise (fraction of full scale)
     dark_noise_sigma_max: float = 0.04  # extra noise when darkened (gain-up of a real sensor)
+    # Chance that a sample's radar prior is emptied (as when the radar finds no reflector), so that a
+    # GlassFormer keeps learning glass from RGB alone instead of leaning on the prior; 0: off.
+    radar_drop_p: float = 0.0
 
 
 def read_manifest(root: str | os.PathLike) -> dict[str, Any] | None:
@@ -229,6 +232,8 @@ class SegDataset(Dataset):
             rng = np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
             rgb, (radar, gt) = geometric_augment(rgb, [radar, gt], self.size_hw, rng, self.augment_config)
             rgb01 = photometric_augment(rgb.astype(np.float32) / 255.0, rng, self.augment_config)
+            if self.augment_config.radar_drop_p > 0 and rng.random() < self.augment_config.radar_drop_p:
+                radar = np.zeros_like(radar)
         else:
             rgb01 = resize_rgb(rgb, self.size_hw).astype(np.float32) / 255.0
             radar, gt = resize_mask(radar, self.size_hw), resize_mask(gt, self.size_hw)

@@ -102,7 +102,8 @@ def _probabilities(model: nn.Module, card: dict[str, Any], rgb: list[np.ndarray]
 def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
              splits: tuple[str, ...] | list[str] = ("mixed", "low_light"), out: str | os.PathLike | None = None,
              data_split: str = "test", batch_size: int = 8, device: str = "auto", threads: int = 0,
-             progress: bool = False, thresholds: tuple[float, ...] = ()) -> dict[str, Any]:
+             progress: bool = False, thresholds: tuple[float, ...] = (),
+             empty_prior: bool = False) -> dict[str, Any]:
     """Metrics of every model on every subset of ``data_split``.
 
     ``models``: name -> a model file, an ``nn.Module`` with a ``default_card``, or ``'radar_overlay'``
@@ -111,7 +112,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     lighting's name (``'dark'``). ``thresholds``: also count pixels at these probability
     thresholds (``"sweep"``: subset -> model -> threshold -> precision, recall, IoU, F2), to pick
     the threshold for the nav loop, where a missed glass pixel (the camera then clears the cell)
-    costs more than a false one.
+    costs more than a false one. ``empty_prior``: the models get an empty radar prior (an ablation:
+    how much of their score is the radar's); the radar overlay keeps the real one.
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
     "definitions", "setup"}``; with ``out`` also writes out/results.md and out/results.json."""
     root = Path(data_root)
@@ -149,7 +151,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
             gt_t = torch.from_numpy(np.stack(gt).astype(np.float32))
             for name, (model, card, _) in resolved.items():
                 prob = (torch.from_numpy(np.stack(radar).astype(np.float32)) if model is None
-                        else _probabilities(model, card, rgb, radar, dev))
+                        else _probabilities(model, card, rgb, [np.zeros_like(r) for r in radar] if empty_prior
+                                            else radar, dev))
                 for s in splits:
                     keep = torch.from_numpy(members[s][first + start:first + end])
                     if keep.any():
@@ -164,6 +167,7 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     counts = {s: int(members[s].sum()) for s in splits}
     setup = {"data_root": str(root.resolve()), "data_split": data_split, "manifest": manifest is not None,
              "threshold": 0.5, "beta2": 0.3, "device": str(dev), "torch": torch.__version__,
+             "empty_prior": bool(empty_prior),
              "models": {name: {"source": desc, "card": _plain(card)} for name, (_, card, desc) in resolved.items()}}
     report = {"metrics": results, "frames": counts, "definitions": DEFINITIONS, "setup": setup}
     if thresholds:
@@ -213,6 +217,8 @@ def markdown_report(report: dict[str, Any]) -> str:
               "The paper's columns: mIoU = IoU here, F-measure = F1, BER = BER (dataset-level, as the reference "
               "code computes them); F-beta 0.3 and BER x100/img are the per-image literature versions.", "",
               "Models:", ""]
+    if setup.get("empty_prior"):
+        parts[-2:-2] = ["The models were given an EMPTY radar prior (an ablation); the radar overlay the real one.", ""]
     for name, m in setup["models"].items():
         card = m["card"]
         detail = (f"input {card.get('input_size')} (H, W), {card.get('rgb_order')}, scale {card.get('scale')}, "
@@ -243,6 +249,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--empty-prior", action="store_true",
+                   help="give the models an empty radar prior (how much of their score is the radar's)")
     p.add_argument("--thresholds", help="comma list of probability thresholds to sweep (precision, recall, "
                                         "IoU, F2 each), e.g. 0.2,0.3,0.4,0.5")
 
@@ -272,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
     thresholds = tuple(float(t) for t in args.thresholds.split(",")) if args.thresholds else ()
     report = evaluate(args.data_root, models, subsets, out=args.out, data_split=args.split,
                       batch_size=args.batch_size, device=args.device, threads=args.threads,
-                      progress=args.progress, thresholds=thresholds)
+                      progress=args.progress, thresholds=thresholds, empty_prior=args.empty_prior)
     print(report["table"], end="")
     for subset, per in report.get("sweep", {}).items():
         for name, rows in per.items():

@@ -38,7 +38,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Samp
 
 from glassnav.config import parse_size, read_mapping_file
 from glassnav.errors import ConfigError, GlassnavError, InputError
-from glassnav.model.data import SegDataset, manifest_summary
+from glassnav.model.data import AugmentConfig, SegDataset, manifest_summary
 from glassnav.model.losses import BCELovaszLoss
 from glassnav.model.seg_metrics import SegMetrics
 
@@ -73,6 +73,7 @@ class TrainConfig:
     bce_weight: float = 1.0
     lovasz_weight: float = 1.0
     grad_clip: float = 0.0             # max gradient norm; 0 -> off
+    radar_drop_p: float = 0.0          # chance of an empty radar prior per training sample (AugmentConfig)
     init: str | None = None            # start from these weights (any checkpoint load_model reads)
     progress: bool = True
 
@@ -87,6 +88,8 @@ class TrainConfig:
             raise ConfigError("train.max_steps must be >= 1 (or null for no limit)")
         if self.size_hw is not None and (len(self.size_hw) != 2 or min(self.size_hw) < 32):
             raise ConfigError(f"train.size_hw: expected [H, W] of at least 32 px, got {self.size_hw}")
+        if not 0.0 <= self.radar_drop_p <= 1.0:
+            raise ConfigError(f"train.radar_drop_p must be in [0, 1], got {self.radar_drop_p}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"train.device: expected auto, cpu or cuda, got {self.device!r}")
         return self
@@ -262,7 +265,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
     model.to(device)
 
     root = Path(config.data_root)
-    train_ds = SegDataset(root, "train", size_hw, config.augment, card, lighting=config.train_lighting)
+    train_ds = SegDataset(root, "train", size_hw, config.augment, card, lighting=config.train_lighting,
+                          augment_config=AugmentConfig(radar_drop_p=config.radar_drop_p))
     val_ds = SegDataset(root, "val", size_hw, False, card) if (root / "val" / "images").is_dir() else None
     if len(train_ds) == 0:
         raise InputError(f"{root}: no training frames in train/ (images + radar_mask + gt_masks)")
@@ -435,6 +439,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--no-augment", dest="augment", action="store_false", default=None)
     p.add_argument("--train-lighting", default=None, help="comma list, e.g. dim,dark")
     p.add_argument("--grad-clip", type=float, default=None)
+    p.add_argument("--radar-drop", dest="radar_drop_p", type=float, default=None,
+                   help="chance of an empty radar prior per training sample (default 0)")
     p.add_argument("--init", default=None, help="start from these weights")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None)
 
@@ -447,7 +453,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     data["data_root"] = args.data_root
     for name in ("model", "out", "epochs", "batch_size", "lr", "weight_decay", "warmup_iters", "poly_power",
                  "num_workers", "seed", "val_every", "resume", "max_steps", "threads", "device", "augment",
-                 "grad_clip", "init", "progress"):
+                 "grad_clip", "init", "progress", "radar_drop_p"):
         value = getattr(args, name, None)
         if value is not None:
             data[name] = value
