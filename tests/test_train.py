@@ -350,3 +350,24 @@ def test_evaluate_with_an_empty_prior_takes_the_radar_away(data_root, tmp_path):
     assert ablated["metrics"]["mixed"]["radar_overlay"]["tp"] == given["radar_overlay"]["tp"]
     assert ablated["setup"]["empty_prior"] is True
     assert "EMPTY radar prior" in (tmp_path / "eval" / "results.md").read_text()
+
+
+def test_evaluate_by_what_the_prior_says(data_root, tmp_path):
+    from glassnav.model import evaluate as ev
+
+    root = tmp_path / "data"
+    shutil.copytree(data_root, root)
+    test = sorted((root / "test" / "radar_mask").glob("*.png"))  # dark, daylight, dim, indoor
+    cv2.imwrite(str(test[0]), np.zeros((48, 64), np.uint8))  # no echo
+    gt = cv2.imread(str(root / "test" / "gt_masks" / test[1].name), 0) > 0
+    cv2.imwrite(str(test[1]), (~gt).astype(np.uint8) * 255)  # an echo all off the glass
+    subsets = ("prior_on_glass", "false_prior", "no_prior", "false_prior:low_light", "no_prior:low_light")
+    report = ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=subsets)
+    names = [p.name for p in test]
+    assert ev.prior_category(np.zeros((2, 2)), np.ones((2, 2))) == "no_prior"
+    assert names[0].startswith("frame_dark") and names[1].startswith("frame_daylight")
+    assert report["frames"] == {"prior_on_glass": 2, "false_prior": 1, "no_prior": 1,
+                                "false_prior:low_light": 0, "no_prior:low_light": 1}
+    assert report["metrics"]["false_prior"]["radar_overlay"]["tp"] == 0
+    with pytest.raises(Exception, match="unknown subset"):
+        ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=("false_prior:nowhere",))

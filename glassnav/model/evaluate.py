@@ -32,6 +32,9 @@ RADAR_OVERLAY = "radar_overlay"
 #: Subsets of the test split: name -> the manifest lightings it keeps (None: every frame); each
 #: lighting's name is a subset too (``dark``: the dark frames only).
 SUBSETS: dict[str, tuple[str, ...] | None] = {"mixed": None, "low_light": LOW_LIGHT, **{x: (x,) for x in LIGHTING}}
+#: Subsets by what the radar prior says on each frame, from the masks themselves: it overlaps the
+#: glass, it is all off the glass (a false echo), or it is empty. ``A:B`` is the frames in both.
+PRIOR_SUBSETS = ("prior_on_glass", "false_prior", "no_prior")
 SHIPPED = ("glassformer_b0_fast", "segformer_rgb_b0_fast")
 COLUMNS = (("iou", "IoU"), ("miou", "mIoU/img"), ("mae", "MAE"), ("f1", "F1"), ("fbeta", "F-beta 0.3"),
            ("ber", "BER"), ("ber_x100", "BER x100/img"))
@@ -117,9 +120,10 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
     "definitions", "setup"}``; with ``out`` also writes out/results.md and out/results.json."""
     root = Path(data_root)
-    unknown = [s for s in splits if s not in SUBSETS]
+    unknown = [s for s in splits if any(p not in SUBSETS and p not in PRIOR_SUBSETS for p in s.split(":"))]
     if unknown:
-        raise ConfigError(f"evaluate: unknown subset(s) {unknown}; known: {sorted(SUBSETS)}")
+        raise ConfigError(f"evaluate: unknown subset(s) {unknown}; known: {sorted(SUBSETS) + list(PRIOR_SUBSETS)}, "
+                          "or two joined by ':'")
     models = dict(models) if models else default_models()
     if not models:
         raise ConfigError("evaluate: no models")
@@ -133,7 +137,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         raise InputError(f"{root}: no frames in {data_split}/ (images + radar_mask + gt_masks)")
     lighting = {r["file"]: r.get("lighting") for r in (manifest or {}).get("frames", [])
                 if r.get("split") == data_split}
-    members = {s: np.array([SUBSETS[s] is None or lighting.get(n) in SUBSETS[s] for n in names]) for s in splits}
+    members = {s: np.array([all(p in PRIOR_SUBSETS or SUBSETS[p] is None or lighting.get(n) in SUBSETS[p]
+                                for p in s.split(":")) for n in names]) for s in splits}
 
     resolved = {name: _resolve(spec) for name, spec in models.items()}
     for model, _, _ in resolved.values():
@@ -148,6 +153,11 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         batch = [read_frame(root, data_split, n) for n in names[first:first + batch_size]]
         for start, end in _runs(batch):
             rgb, radar, gt = (list(v) for v in zip(*batch[start:end]))
+            category = np.array([prior_category(r, g) for r, g in zip(radar, gt)])
+            for s in splits:
+                for p in s.split(":"):
+                    if p in PRIOR_SUBSETS:
+                        members[s][first + start:first + end] &= category == p
             gt_t = torch.from_numpy(np.stack(gt).astype(np.float32))
             for name, (model, card, _) in resolved.items():
                 prob = (torch.from_numpy(np.stack(radar).astype(np.float32)) if model is None
@@ -182,6 +192,14 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     return report
 
 
+def prior_category(radar: np.ndarray, gt: np.ndarray) -> str:
+    """One of PRIOR_SUBSETS for a frame's radar prior and ground-truth masks."""
+    prior = radar > 0
+    if not prior.any():
+        return "no_prior"
+    return "prior_on_glass" if (prior & (gt > 0)).any() else "false_prior"
+
+
 def _sweep_row(counts: np.ndarray) -> dict[str, float]:
     tp, fp, fn = (float(v) for v in counts)
     p, r = tp / max(tp + fp, 1.0), tp / max(tp + fn, 1.0)
@@ -213,7 +231,8 @@ def markdown_report(report: dict[str, Any]) -> str:
              "Definitions (threshold 0.5 on the glass probability; TP, FP, FN, TN are pixel counts):", ""]
     parts += [f"- {label}: {DEFINITIONS[key]}" for key, label in COLUMNS]
     parts += ["- mixed: every test frame; low_light: frames whose manifest lighting is dim or dark; a lighting's "
-              "name: that lighting's frames", "",
+              "name: that lighting's frames; prior_on_glass / false_prior / no_prior: frames whose radar prior "
+              "overlaps the glass / lies all off it / is empty; A:B: frames in both", "",
               "The paper's columns: mIoU = IoU here, F-measure = F1, BER = BER (dataset-level, as the reference "
               "code computes them); F-beta 0.3 and BER x100/img are the per-image literature versions.", "",
               "Models:", ""]
@@ -244,7 +263,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/evaluate", help="folder for results.md and results.json")
     p.add_argument("--split", default="test", choices=("train", "val", "test"), help="data split to score")
     p.add_argument("--subsets", default="mixed,low_light",
-                   help="comma list of mixed, low_light and lighting names (daylight, ..., dark)")
+                   help="comma list of mixed, low_light, lighting names (daylight, ..., dark) and prior_on_glass, "
+                        "false_prior, no_prior (what the radar prior says); A:B is the frames in both")
     p.add_argument("--batch-size", type=int, default=8)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
