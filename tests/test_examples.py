@@ -44,3 +44,17 @@ def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
     assert rows[10.0]["mean_dn"] > 1.5 * rows[1.0]["mean_dn"]
     assert rows[10.0]["radar_overlay"] == rows[1.0]["radar_overlay"]  # the radar does not depend on light
     assert "| 10 |" in (tmp_path / "sweep" / "results.md").read_text()
+
+
+def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_path):
+    scenes = [library.generate(s) for s in range(4)]
+    root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=3, lightings=("daylight",), size=(96, 72))
+    rows = _example("prior_quality").main([str(root), "--split", "train", "--taus", "0.1,1.0"])
+    tp = fp = fn = 0
+    for mask in (root / "train" / "radar_mask").glob("*.png"):
+        prior = cv2.imread(str(mask), 0) > 0
+        gt = cv2.imread(str(root / "train" / "gt_masks" / mask.name), 0) > 0
+        tp, fp, fn = tp + (prior & gt).sum(), fp + (prior & ~gt).sum(), fn + (~prior & gt).sum()
+    assert tp > 0
+    assert rows[0]["iou"] == tp / (tp + fp + fn)  # tau 0.1 is the dataset's own prior
+    assert rows[1]["recall"] <= rows[0]["recall"] and rows[1]["prior_frames"] <= rows[0]["prior_frames"]
