@@ -6,17 +6,27 @@ prior with each ``--taus`` value (metres: a pixel is a glass candidate where dep
 or is missing). Prints the prior's pixel IoU, precision and recall against the ground truth, and
 how many frames have a prior that lies all off the glass (a false echo).
 
+``--rebuild OUT --tau T`` instead writes a copy of the dataset whose radar masks are rebuilt at
+tau = T from the stored depth and d_r (images, ground truth and depth are linked, not copied), to
+train and evaluate on another prior without rendering again.
+
     python examples/prior_quality.py DATA --taus 0.1,0.3,0.5,0.8,1.2
+    python examples/prior_quality.py DATA --rebuild DATA_TAU08 --tau 0.8
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import os
+from pathlib import Path
 
 import numpy as np
 
-from glassnav.config import GlassnavConfig
+import cv2
+
+from glassnav.config import CameraConfig, GlassnavConfig
 from glassnav.model.data import read_manifest
 from glassnav.prior import prior_range, radar_prior
 from glassnav.radar import detect
@@ -30,11 +40,18 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("data_root")
     p.add_argument("--taus", default="0.1,0.3,0.5,0.8,1.2", help="comma list of prior.tau_m values")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--rebuild", metavar="OUT", help="write a copy of the dataset with the prior rebuilt at --tau")
+    p.add_argument("--tau", type=float, default=None, help="with --rebuild: prior.tau_m in metres")
     args = p.parse_args(argv)
     manifest = read_manifest(args.data_root)
     if manifest is None or "config" not in manifest:
         raise SystemExit(f"{args.data_root}: no manifest.json with the config (write it with glassnav simulate)")
     config = GlassnavConfig.from_dict(manifest["config"])
+    if args.rebuild:
+        if args.tau is None:
+            raise SystemExit("--rebuild needs --tau")
+        rebuild(Path(args.data_root), Path(args.rebuild), manifest, config, args.tau)
+        return []
     names = sorted(n for n, s in manifest["splits"].items() if s == args.split)
     frames = {}
     for f in manifest["frames"]:
@@ -65,6 +82,28 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(f"tau {tau:.2f} m: IoU {row['iou']:.3f}, precision {row['precision']:.3f}, recall {row['recall']:.3f}, "
               f"{row['false_prior_frames']} of {row['prior_frames']} frames with a prior have it all off the glass")
     return rows
+
+
+def rebuild(src: Path, dst: Path, manifest: dict, config: GlassnavConfig, tau_m: float) -> None:
+    """The dataset at ``src`` again under ``dst`` with every radar mask rebuilt at ``tau_m``."""
+    if dst.exists():
+        raise SystemExit(f"{dst}: exists; choose a new folder")
+    prior_config = dataclasses.replace(config.prior, tau_m=tau_m)
+    camera = CameraConfig(**manifest["camera"])
+    camera_from_radar = np.asarray(config.camera_from_radar, float)
+    for split in {f["split"] for f in manifest["frames"]}:
+        (dst / split / "radar_mask").mkdir(parents=True)
+        for sub in ("images", "gt_masks", "depth"):
+            os.symlink((src / split / sub).resolve(), dst / split / sub)
+    for f in manifest["frames"]:
+        depth = cv2.imread(str(src / f["split"] / "depth" / f["file"]), cv2.IMREAD_UNCHANGED)
+        depth_m = depth.astype(np.float32) * np.float32(camera.depth_scale_m)
+        prior = radar_prior(depth_m, f["range_m"], camera, camera_from_radar, prior_config, config.radar.beamwidth_deg)
+        cv2.imwrite(str(dst / f["split"] / "radar_mask" / f["file"]), prior.astype(np.uint8) * 255)
+    manifest = json.loads(json.dumps(manifest))
+    manifest["config"]["prior"]["tau_m"] = tau_m
+    (dst / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    print(f"wrote {dst}: {len(manifest['frames'])} radar masks at tau {tau_m:g} m")
 
 
 if __name__ == "__main__":

@@ -58,3 +58,9 @@ def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_pat
     assert tp > 0
     assert rows[0]["iou"] == tp / (tp + fp + fn)  # tau 0.1 is the dataset's own prior
     assert rows[1]["recall"] <= rows[0]["recall"] and rows[1]["prior_frames"] <= rows[0]["prior_frames"]
+
+    rebuilt = tmp_path / "rebuilt"
+    _example("prior_quality").main([str(root), "--rebuild", str(rebuilt), "--tau", "0.1"])
+    for mask in (root / "train" / "radar_mask").glob("*.png"):  # the same tau gives the same masks
+        assert np.array_equal(cv2.imread(str(mask), 0), cv2.imread(str(rebuilt / "train" / "radar_mask" / mask.name), 0))
+    assert (rebuilt / "train" / "images").is_symlink() and (rebuilt / "manifest.json").is_file()
