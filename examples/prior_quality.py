@@ -22,15 +22,15 @@ import json
 import os
 from pathlib import Path
 
-import numpy as np
-
 import cv2
+import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig
 from glassnav.model.data import read_manifest
-from glassnav.prior import prior_range, radar_prior
+from glassnav.prior import prior_range
 from glassnav.radar import detect
 from glassnav.sim import library
+from glassnav.sim.dataset import stored_prior
 from glassnav.sim.geometry import build
 from glassnav.sim.simulate import Rig, poses, render_frame
 
@@ -53,10 +53,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         rebuild(Path(args.data_root), Path(args.rebuild), manifest, config, args.tau)
         return []
     names = sorted(n for n, s in manifest["splits"].items() if s == args.split)
-    frames = {}
-    for f in manifest["frames"]:
-        if f["split"] == args.split:
-            frames[f["scene"]] = max(frames.get(f["scene"], 0), int(f["file"].rsplit("_", 1)[1].split(".")[0]) + 1)
+    lighting = manifest["frames"][0]["lighting"]  # every lighting has the same poses
+    frames = {n: sum(f["scene"] == n and f["lighting"] == lighting for f in manifest["frames"]) for n in names}
     taus = [float(t) for t in args.taus.split(",")]
     counts = np.zeros((len(taus), 5))  # tp, fp, fn, frames with a false prior, frames with a prior
     for name in names:
@@ -66,11 +64,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         for i, world_from_base in enumerate(poses(scene, frames.get(name))):
             frame, iq = render_frame(geometry, scene, rig, world_from_base, i)
             range_m = prior_range(detect(iq, rig.radar, config.peaks), config.prior, config.peaks.method)
-            depth_m = frame.depth.astype(np.float32) * np.float32(rig.camera.depth_scale_m)
             gt = frame.glass_mask
             for k, tau in enumerate(taus):
-                prior = radar_prior(depth_m, range_m, rig.camera, rig.camera_from_radar,
-                                    dataclasses.replace(config.prior, tau_m=tau), rig.radar.beamwidth_deg).astype(bool)
+                prior = stored_prior(frame.depth, range_m, rig.camera, rig.camera_from_radar,
+                                     dataclasses.replace(config.prior, tau_m=tau), rig.radar.beamwidth_deg).astype(bool)
                 counts[k] += [(prior & gt).sum(), (prior & ~gt).sum(), (~prior & gt).sum(),
                               prior.any() and not (prior & gt).any(), prior.any()]
     rows = []
@@ -97,8 +94,7 @@ def rebuild(src: Path, dst: Path, manifest: dict, config: GlassnavConfig, tau_m:
             os.symlink((src / split / sub).resolve(), dst / split / sub)
     for f in manifest["frames"]:
         depth = cv2.imread(str(src / f["split"] / "depth" / f["file"]), cv2.IMREAD_UNCHANGED)
-        depth_m = depth.astype(np.float32) * np.float32(camera.depth_scale_m)
-        prior = radar_prior(depth_m, f["range_m"], camera, camera_from_radar, prior_config, config.radar.beamwidth_deg)
+        prior = stored_prior(depth, f["range_m"], camera, camera_from_radar, prior_config, config.radar.beamwidth_deg)
         cv2.imwrite(str(dst / f["split"] / "radar_mask" / f["file"]), prior.astype(np.uint8) * 255)
     manifest = json.loads(json.dumps(manifest))
     manifest["config"]["prior"]["tau_m"] = tau_m

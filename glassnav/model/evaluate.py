@@ -120,7 +120,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     Returns ``{"metrics": {subset: {model: {...}}}, "frames": {subset: n}, "table": markdown,
     "definitions", "setup"}``; with ``out`` also writes out/results.md and out/results.json."""
     root = Path(data_root)
-    unknown = [s for s in splits if any(p not in SUBSETS and p not in PRIOR_SUBSETS for p in s.split(":"))]
+    parts = {s: s.split(":") for s in splits}
+    unknown = [s for s in splits if any(p not in SUBSETS and p not in PRIOR_SUBSETS for p in parts[s])]
     if unknown:
         raise ConfigError(f"evaluate: unknown subset(s) {unknown}; known: {sorted(SUBSETS) + list(PRIOR_SUBSETS)}, "
                           "or two joined by ':'")
@@ -138,7 +139,8 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     lighting = {r["file"]: r.get("lighting") for r in (manifest or {}).get("frames", [])
                 if r.get("split") == data_split}
     members = {s: np.array([all(p in PRIOR_SUBSETS or SUBSETS[p] is None or lighting.get(n) in SUBSETS[p]
-                                for p in s.split(":")) for n in names]) for s in splits}
+                                for p in parts[s]) for n in names]) for s in splits}
+    by_prior = {s: [p for p in parts[s] if p in PRIOR_SUBSETS] for s in splits}  # known once the masks are read
 
     resolved = {name: _resolve(spec) for name, spec in models.items()}
     for model, _, _ in resolved.values():
@@ -153,16 +155,16 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         batch = [read_frame(root, data_split, n) for n in names[first:first + batch_size]]
         for start, end in _runs(batch):
             rgb, radar, gt = (list(v) for v in zip(*batch[start:end]))
-            category = np.array([prior_category(r, g) for r, g in zip(radar, gt)])
-            for s in splits:
-                for p in s.split(":"):
-                    if p in PRIOR_SUBSETS:
+            if any(by_prior.values()):
+                category = np.array([prior_category(r, g) for r, g in zip(radar, gt)])
+                for s, wanted in by_prior.items():
+                    for p in wanted:
                         members[s][first + start:first + end] &= category == p
             gt_t = torch.from_numpy(np.stack(gt).astype(np.float32))
+            model_radar = [np.zeros_like(r) for r in radar] if empty_prior else radar
             for name, (model, card, _) in resolved.items():
                 prob = (torch.from_numpy(np.stack(radar).astype(np.float32)) if model is None
-                        else _probabilities(model, card, rgb, [np.zeros_like(r) for r in radar] if empty_prior
-                                            else radar, dev))
+                        else _probabilities(model, card, rgb, model_radar, dev))
                 for s in splits:
                     keep = torch.from_numpy(members[s][first + start:first + end])
                     if keep.any():

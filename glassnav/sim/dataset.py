@@ -85,6 +85,14 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
     return root
 
 
+def stored_prior(depth: np.ndarray, range_m: float | None, camera, camera_from_radar: np.ndarray, prior_config,
+                 beamwidth_deg: float) -> np.ndarray:
+    """The radar prior as a dataset stores it, from the 16-bit depth it stores (units of
+    ``camera.depth_scale_m``) and the frame's d_r: uint8 (H, W), 1 = glass candidate."""
+    depth_m = depth.astype(np.float32) * np.float32(camera.depth_scale_m)
+    return radar_prior(depth_m, range_m, camera, camera_from_radar, prior_config, beamwidth_deg)
+
+
 def _render_scene(job) -> tuple[list[dict], dict | None]:
     """Render one scene under every lighting into its split folder: its manifest records and camera."""
     scene, out, lightings, frames_per_scene, size, config = job
@@ -96,11 +104,9 @@ def _render_scene(job) -> tuple[list[dict], dict | None]:
         camera = dataclasses.asdict(rig.camera)
         for i, world_from_base in enumerate(poses(lit, frames_per_scene)):
             frame, iq = render_frame(geometry, lit, rig, world_from_base, i)
-            detection = detect(iq, rig.radar, config.peaks)
-            range_m = prior_range(detection, config.prior, config.peaks.method)
-            depth_m = frame.depth.astype(np.float32) * np.float32(rig.camera.depth_scale_m)
-            prior = radar_prior(depth_m, range_m, rig.camera, rig.camera_from_radar, config.prior,
-                                rig.radar.beamwidth_deg)
+            range_m = prior_range(detect(iq, rig.radar, config.peaks), config.prior, config.peaks.method)
+            prior = stored_prior(frame.depth, range_m, rig.camera, rig.camera_from_radar, config.prior,
+                                 rig.radar.beamwidth_deg)
             stem = f"{scene.name}_{lighting}_{i:05d}"
             write_png(out / "images" / f"{stem}.png", frame.rgb)
             write_png(out / "radar_mask" / f"{stem}.png", prior.astype(np.uint8) * 255)
