@@ -223,7 +223,13 @@ class GlassCostmap:
                 log.warning("the shipped segmentation model is not installed: the radar prior is the glass mask")
             return None
         self.segmenter_source = str(path)
-        return Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))
+        segmenter = Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))
+        trained_tau_m = segmenter.card.get("training", {}).get("data", {}).get("prior", {}).get("tau_m")
+        if segmenter.uses_radar and trained_tau_m is not None and trained_tau_m != self.config.prior.tau_m:
+            log.warning("%s was trained on radar priors built with prior.tau_m = %g m, this config builds them "
+                        "with %g m: the model sees a prior unlike its training data", path, trained_tau_m,
+                        self.config.prior.tau_m)
+        return segmenter
 
     def _segment(self, rgb: np.ndarray, prior: np.ndarray) -> np.ndarray:
         if self.segmenter is None:

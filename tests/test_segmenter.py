@@ -1,4 +1,5 @@
 import dataclasses
+import logging
 
 import numpy as np
 import pytest
@@ -81,3 +82,15 @@ def test_glass_costmap_loads_the_configured_model(model_file, small_camera):
     assert GlassCostmap(none).segmenter is None
     with pytest.raises(ModelError, match="no such model"):
         resolve_model_path(str(model_file) + ".missing")
+
+
+def test_glass_costmap_warns_when_its_prior_is_not_the_one_the_model_was_trained_on(tmp_path, small_camera, caplog):
+    model = create_model("glassformer_b0_fast")
+    path = tmp_path / "tau.safetensors"
+    save_model(model, path, {**model.default_card, "input_size": [64, 96], "training": {"data": {"prior": {"tau_m": 0.8}}}})
+    config = dataclasses.replace(GlassnavConfig(), camera=small_camera, model=ModelConfig(path=str(path)))
+    for tau_m, warnings in ((0.8, 0), (0.1, 1)):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="glassnav"):
+            GlassCostmap(dataclasses.replace(config, prior=dataclasses.replace(config.prior, tau_m=tau_m)))
+        assert sum("prior.tau_m = 0.8 m" in r.message for r in caplog.records) == warnings

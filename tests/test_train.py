@@ -57,7 +57,7 @@ def write_dataset(root: Path, manifest: bool = True, n: int = len(SPLIT_OF)) -> 
                         "low_light": lighting in ("dim", "dark")})
     if manifest:
         (root / "manifest.json").write_text(json.dumps({"format": "glassnav-dataset", "version": 1,
-                                                        "frames": records}))
+                                                        "config": {"prior": {"tau_m": 0.8}}, "frames": records}))
     return root
 
 
@@ -245,6 +245,7 @@ def test_train_writes_best_card_log_and_config(trained):
     assert card["training"]["config"]["max_steps"] == 3
     assert card["training"]["best_val"]["iou"] == pytest.approx(result["best_val_iou"])
     assert card["training"]["data"]["manifest"] is True
+    assert card["training"]["data"]["prior"] == {"tau_m": 0.8}  # the prior the nav loop should build
     model = load_model(out / "best.safetensors")
     assert model(torch.zeros(1, 3, 64, 64), torch.zeros(1, 1, 64, 64)).shape == (1, 1, 64, 64)
     state = torch.load(out / "last.pt", weights_only=True)

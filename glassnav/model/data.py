@@ -102,6 +102,9 @@ def manifest_summary(root: str | os.PathLike) -> dict[str, Any]:
     summary["frames"] = dict(Counter(r.get("split") for r in frames))
     summary["lighting"] = dict(Counter(r.get("lighting") for r in frames))
     summary["scenes"] = {s: len({r.get("scene") for r in frames if r.get("split") == s}) for s in SPLITS}
+    prior = manifest.get("config", {}).get("prior")
+    if prior is not None:  # how the radar masks were built: the nav loop's prior should match
+        summary["prior"] = prior
     return summary
 
 
