@@ -372,3 +372,24 @@ def test_evaluate_by_what_the_prior_says(data_root, tmp_path):
     assert report["metrics"]["false_prior"]["radar_overlay"]["tp"] == 0
     with pytest.raises(Exception, match="unknown subset"):
         ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=("false_prior:nowhere",))
+
+
+def test_glassformer_starts_from_rgb_only_weights_with_fresh_radar_attention(tmp_path):
+    from glassnav.errors import ModelError
+    from glassnav.model import create_model, save_model
+    from glassnav.model.train import init_weights
+
+    torch.manual_seed(0)
+    rgb = create_model("segformer_rgb_b0_fast")
+    save_model(rgb, tmp_path / "rgb.safetensors")
+    gf = create_model("glassformer_b0_fast")
+    fresh = {k: v.clone() for k, v in gf.state_dict().items() if k.startswith("radar_attn.")}
+    assert init_weights(gf, tmp_path / "rgb.safetensors") == ["radar_attn.2", "radar_attn.3"]
+    state = gf.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in rgb.state_dict().items())
+    assert all(torch.equal(state[k], v) for k, v in fresh.items())
+    save_model(gf, tmp_path / "gf.safetensors")
+    with pytest.raises(ModelError, match="unexpected key"):  # the other way round would drop RadarAttention
+        init_weights(create_model("segformer_rgb_b0_fast"), tmp_path / "gf.safetensors")
+    with pytest.raises(ModelError, match="shape mismatch"):  # another encoder is not a start
+        init_weights(create_model("glassformer_b1"), tmp_path / "rgb.safetensors")

@@ -243,12 +243,29 @@ def _card(model: nn.Module, config: TrainConfig, size_hw: tuple[int, int], info:
     return card
 
 
+def init_weights(model: nn.Module, path: str | os.PathLike) -> list[str]:
+    """Load the weights at ``path`` (any file ``load_model`` reads) into ``model``; the modules left at
+    their fresh initialisation. A GlassFormer may start from an RGB-only SegFormer with the same encoder
+    and decoder: RadarAttention, which that model lacks, stays fresh (its learnt scale gamma starts at
+    0.1, so the network starts close to the RGB-only one). Anything else must match key for key."""
+    from glassnav.model import load_model
+    from glassnav.model.checkpoint import load_state_dict_strict
+
+    state = load_model(path).state_dict()
+    own = model.state_dict()
+    fresh = [k for k in own if k not in state]
+    if fresh and all(k.startswith("radar_attn.") for k in fresh):
+        state = {**own, **state}
+    load_state_dict_strict(model, state, source=str(path))
+    return sorted({".".join(k.split(".")[:2]) for k in fresh})
+
+
 def train(config: TrainConfig) -> dict[str, Any]:
     """Train as ``config`` says; returns ``{"best_val_iou", "best_epoch", "best_val", "epochs", "steps",
     "final_loss", "history", "out", "world_size"}`` (the same on every rank)."""
     from tqdm import tqdm
 
-    from glassnav.model import create_model, load_model, save_model
+    from glassnav.model import create_model, save_model
 
     config = config.validate()
     d, device = _setup_dist(config)
@@ -258,8 +275,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
 
     torch.manual_seed(config.seed)  # same initial weights on every rank (DDP also broadcasts rank 0's)
     model = create_model(config.model)
-    if config.init:
-        model.load_state_dict(load_model(config.init).state_dict())
+    init_fresh = init_weights(model, config.init) if config.init else None
     card = dict(getattr(model, "default_card", {}) or {})
     size_hw = tuple(config.size_hw or card.get("input_size") or (192, 256))
     model.to(device)
@@ -314,7 +330,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
             "val_frames": len(val_ds) if val_ds is not None else 0, "steps_per_epoch": steps_per_epoch,
             "total_steps": total_steps, "loss": "bce_with_logits + lovasz_hinge (per image)",
             "augment": dataclasses.asdict(train_ds.augment_config) if config.augment else None,
-            "data": manifest_summary(root) if d.main else None, "resumed_from_step": step if resumed else None}
+            "data": manifest_summary(root) if d.main else None, "resumed_from_step": step if resumed else None,
+            "init_fresh": init_fresh}
     if d.main:
         _write_json(out / "config.json", {"train": config.to_dict(), "run": info})
         if not resumed or not (out / "log.csv").is_file():
@@ -441,7 +458,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--grad-clip", type=float, default=None)
     p.add_argument("--radar-drop", dest="radar_drop_p", type=float, default=None,
                    help="chance of an empty radar prior per training sample (default 0)")
-    p.add_argument("--init", default=None, help="start from these weights")
+    p.add_argument("--init", default=None, help="start from these weights (a GlassFormer may start from RGB-only SegFormer weights: RadarAttention stays fresh)")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None)
 
 
