@@ -127,7 +127,10 @@ class PriorConfig:
     range_select: str = "nearest"  # d_r: "nearest" strong reflector (glass is in front) or "strongest"
     min_snr_db: float = 20.0  # weaker returns are clutter, not glass
     near_margin_db: float = 12.0  # "nearest" considers peaks within this of the strongest
-    tau_m: float = 0.10
+    # A pixel is a glass candidate where depth reads more than tau_m past d_r. 0.8 m keeps the prior off
+    # oblique walls and the beam's far side (precision 0.72 against 0.54 at 0.1 m on sim_v3's val split,
+    # recall 0.26 against 0.28: examples/prior_quality.py) and is what the shipped weights were trained on.
+    tau_m: float = 0.80
     kernel_px: int = 5
     beamwidth_deg: float | None = None  # None: radar.beamwidth_deg
 
@@ -143,8 +146,8 @@ class PriorConfig:
 #: The segmenter's probability threshold in the nav loop. A glass pixel missed costs more there than a
 #: false one (the camera then clears the cell; a false pixel still needs the radar's range and depth that
 #: sees past it), so it maximises F2 (recall weighted 4:1) on the validation split rather than IoU:
-#: `glassnav evaluate /work/data/sim_v2 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
-#: with the shipped weights gave F2 0.816, 0.821, 0.818, 0.813, 0.803, 0.776 (2026-12-13, docs/model.md).
+#: `glassnav evaluate /work/data/sim_v3_tau08 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
+#: with the shipped weights gave F2 0.864, 0.866, 0.864, 0.861, 0.855, 0.839 (2026-12-14, docs/model.md).
 MASK_THRESHOLD = 0.25
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from glassnav.config import PriorConfig
 from glassnav.sim import library
 from glassnav.sim.dataset import simulate_dataset
 from glassnav.sim.simulate import simulate_session
@@ -49,18 +50,19 @@ def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
 def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_path):
     scenes = [library.generate(s) for s in range(4)]
     root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=3, lightings=("daylight",), size=(96, 72))
-    rows = _example("prior_quality").main([str(root), "--split", "train", "--taus", "0.1,1.0"])
+    own = PriorConfig().tau_m  # the dataset's masks are built at the default tau
+    rows = _example("prior_quality").main([str(root), "--split", "train", "--taus", f"{own},{own + 0.9}"])
     tp = fp = fn = 0
     for mask in (root / "train" / "radar_mask").glob("*.png"):
         prior = cv2.imread(str(mask), 0) > 0
         gt = cv2.imread(str(root / "train" / "gt_masks" / mask.name), 0) > 0
         tp, fp, fn = tp + (prior & gt).sum(), fp + (prior & ~gt).sum(), fn + (~prior & gt).sum()
     assert tp > 0
-    assert rows[0]["iou"] == tp / (tp + fp + fn)  # tau 0.1 is the dataset's own prior
+    assert rows[0]["iou"] == tp / (tp + fp + fn)
     assert rows[1]["recall"] <= rows[0]["recall"] and rows[1]["prior_frames"] <= rows[0]["prior_frames"]
 
     rebuilt = tmp_path / "rebuilt"
-    _example("prior_quality").main([str(root), "--rebuild", str(rebuilt), "--tau", "0.1"])
+    _example("prior_quality").main([str(root), "--rebuild", str(rebuilt), "--tau", str(own)])
     for mask in (root / "train" / "radar_mask").glob("*.png"):  # the same tau gives the same masks
         assert np.array_equal(cv2.imread(str(mask), 0), cv2.imread(str(rebuilt / "train" / "radar_mask" / mask.name), 0))
     assert (rebuilt / "train" / "images").is_symlink() and (rebuilt / "manifest.json").is_file()
