@@ -157,8 +157,8 @@ class ModelConfig:
     models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
     ``'none'``: the radar prior is the glass mask.
 
-    The shipped model is the default: over every built-in scene and lighting it holds 96.6 % of the
-    glass against the prior's 87.1 %, with 2.2 % against 1.7 % false obstacles (docs/benchmarks.md).
+    The shipped model is the default: over every built-in scene and lighting it holds 95.6 % of the
+    glass against the prior's 87.1 %, with 2.1 % against 1.5 % false obstacles (docs/benchmarks.md).
     """
 
     path: str = "default"
