@@ -225,7 +225,7 @@ class GlassCostmap:
         self.segmenter_source = str(path)
         segmenter = Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))
         trained_tau_m = segmenter.card.get("training", {}).get("data", {}).get("prior", {}).get("tau_m")
-        if segmenter.uses_radar and trained_tau_m is not None and trained_tau_m != self.config.prior.tau_m:
+        if segmenter.uses_radar and trained_tau_m is not None and abs(trained_tau_m - self.config.prior.tau_m) > 1e-6:
             log.warning("%s was trained on radar priors built with prior.tau_m = %g m, this config builds them "
                         "with %g m: the model sees a prior unlike its training data", path, trained_tau_m,
                         self.config.prior.tau_m)

@@ -244,8 +244,8 @@ def _card(model: nn.Module, config: TrainConfig, size_hw: tuple[int, int], info:
 
 
 def init_weights(model: nn.Module, path: str | os.PathLike) -> list[str]:
-    """Load the weights at ``path`` (any file ``load_model`` reads) into ``model``; the modules left at
-    their fresh initialisation. A GlassFormer may start from an RGB-only SegFormer with the same encoder
+    """Load the weights at ``path`` (any file ``load_model`` reads) into ``model``; returns the modules
+    left at their fresh initialisation. A GlassFormer may start from an RGB-only SegFormer with the same encoder
     and decoder: RadarAttention, which that model lacks, stays fresh (its learnt scale gamma starts at
     0.1, so the network starts close to the RGB-only one). Anything else must match key for key."""
     from glassnav.model import load_model
