@@ -66,3 +66,31 @@ def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_pat
     for mask in (root / "train" / "radar_mask").glob("*.png"):  # the same tau gives the same masks
         assert np.array_equal(cv2.imread(str(mask), 0), cv2.imread(str(rebuilt / "train" / "radar_mask" / mask.name), 0))
     assert (rebuilt / "train" / "images").is_symlink() and (rebuilt / "manifest.json").is_file()
+
+
+def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):
+    import torch
+
+    from glassnav.model import create_model, save_model
+    from glassnav.model.evaluate import prior_category
+
+    scenes = [library.generate(s) for s in range(4)]
+    root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=2, lightings=("daylight",), size=(96, 72))
+    torch.manual_seed(0)
+    model = create_model("glassformer_b0_fast")
+    save_model(model, tmp_path / "gf.safetensors", {**model.default_card, "input_size": [64, 96]})
+    rows = _example("beam_errors").main([str(root), "--split", "train", "--model", f"gf={tmp_path / 'gf.safetensors'}",
+                                         "--threads", "1"])
+    glass, n = {}, {}
+    for mask in (root / "train" / "gt_masks").glob("*.png"):
+        gt = cv2.imread(str(mask), 0)
+        kind = prior_category(cv2.imread(str(root / "train" / "radar_mask" / mask.name), 0), gt)
+        glass[kind] = glass.get(kind, 0) + int((gt > 0).sum())
+        n[kind] = n.get(kind, 0) + 1
+    by_kind = {}
+    for r in rows:
+        kind = r["frames"].split(",")[0]
+        by_kind[kind] = by_kind.get(kind, 0) + r["glass_px"]
+        assert r["tp"] + r["fn"] == r["glass_px"] and 0 <= r["iou"] <= 1
+    assert by_kind == glass and sum(n.values()) == len(list((root / "train" / "images").glob("*.png")))
+    assert {r["where"] for r in rows} == {"beam", "outside"}
