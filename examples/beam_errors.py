@@ -18,11 +18,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig
-from glassnav.model.data import read_manifest
+from glassnav.model.data import read_frame, read_manifest
 from glassnav.model.evaluate import prior_category
 from glassnav.prior import radar_roi
 from glassnav.segmenter import Segmenter, SegmenterConfig
@@ -51,11 +50,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     for record in manifest["frames"]:
         if record["split"] != args.split:
             continue
-        folder, name = root / args.split, record["file"]
-        prior = (cv2.imread(str(folder / "radar_mask" / name), cv2.IMREAD_GRAYSCALE) > 0).astype(np.uint8)
-        gt = cv2.imread(str(folder / "gt_masks" / name), cv2.IMREAD_GRAYSCALE) > 0
-        rgb = cv2.cvtColor(cv2.imread(str(folder / "images" / name)), cv2.COLOR_BGR2RGB)
+        rgb, prior, gt = read_frame(root, args.split, record["file"])
         kind = prior_category(prior, gt)
+        gt = gt > 0
         if kind == "no_prior":
             kind += ", no echo" if record.get("range_m") is None else ", echo"
         frames[kind] = frames.get(kind, 0) + 1
