@@ -9,6 +9,12 @@ positive, false positive and false negative pixels inside the radar's field of v
 split into frames with an echo (d_r found; what the camera sees in the beam explains it) and
 frames without one.
 
+A second table bounds what the radar can add: per model, its IoU over all frames, the share of
+the glass pixels that lie in the beam, and the IoU it would reach if every pixel in the beam were
+right and every pixel outside stayed as it is. A prior only covers the beam, so a fusion that
+only corrects the beam cannot beat that bound. ``--subset`` keeps one lighting subset of
+``glassnav evaluate`` (``low_light``, ``dark``, ...).
+
     python examples/beam_errors.py DATA --model gf=models/glassformer_b0_fast.safetensors \\
         --model rgb=models/segformer_rgb_b0_fast.safetensors
 """
@@ -22,7 +28,7 @@ import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig
 from glassnav.model.data import read_frame, read_manifest
-from glassnav.model.evaluate import prior_category
+from glassnav.model.evaluate import SUBSETS, prior_category
 from glassnav.prior import radar_roi
 from glassnav.segmenter import Segmenter, SegmenterConfig
 
@@ -32,6 +38,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("data_root")
     p.add_argument("--model", action="append", required=True, metavar="NAME=WEIGHTS")
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--subset", default="mixed", choices=sorted(SUBSETS))
     p.add_argument("--threads", type=int, default=2)
     args = p.parse_args(argv)
     root = Path(args.data_root)
@@ -48,7 +55,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     counts: dict[tuple[str, str, str], np.ndarray] = {}  # (class, model, where) -> tp, fp, fn
     frames: dict[str, int] = {}
     for record in manifest["frames"]:
-        if record["split"] != args.split:
+        lightings = SUBSETS[args.subset]
+        if record["split"] != args.split or (lightings is not None and record.get("lighting") not in lightings):
             continue
         rgb, prior, gt = read_frame(root, args.split, record["file"])
         kind = prior_category(prior, gt)
@@ -75,7 +83,25 @@ def main(argv: list[str] | None = None) -> list[dict]:
                "tp": int(tp), "fp": int(fp), "fn": int(fn), "iou": tp / max(tp + fp + fn, 1)}
         rows.append(row)
         print(f"| {kind} | {row['n']} | {model_name} | {where} | {row['glass_px']} | {tp} | {fp} | {fn} | {row['iou']:.3f} |")
+    print("\n| model | IoU | glass px in the beam | IoU with a perfect beam |")
+    print("| --- | --- | --- | --- |")
+    for model_name, b in beam_bounds(rows).items():
+        print(f"| {model_name} | {b['iou']:.3f} | {b['beam_share']:.1%} | {b['perfect_beam_iou']:.3f} |")
     return rows
+
+
+def beam_bounds(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Per model: IoU over every frame of ``rows``, the share of glass pixels in the beam, and the
+    IoU with every beam pixel right (beam: TP = glass, no FP or FN; outside unchanged)."""
+    out = {}
+    for model_name in dict.fromkeys(r["model"] for r in rows):
+        mine = [r for r in rows if r["model"] == model_name]
+        tp, fp, fn = (sum(r[k] for r in mine) for k in ("tp", "fp", "fn"))
+        beam_glass = sum(r["glass_px"] for r in mine if r["where"] == "beam")
+        tp_o, fp_o, fn_o = (sum(r[k] for r in mine if r["where"] == "outside") for k in ("tp", "fp", "fn"))
+        out[model_name] = {"iou": tp / max(tp + fp + fn, 1), "beam_share": beam_glass / max(tp + fn, 1),
+                           "perfect_beam_iou": (tp_o + beam_glass) / max(tp_o + fp_o + fn_o + beam_glass, 1)}
+    return out
 
 
 if __name__ == "__main__":

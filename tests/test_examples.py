@@ -94,3 +94,12 @@ def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):
         assert r["tp"] + r["fn"] == r["glass_px"] and 0 <= r["iou"] <= 1
     assert by_kind == glass and sum(n.values()) == len(list((root / "train" / "images").glob("*.png")))
     assert {r["where"] for r in rows} == {"beam", "outside"}
+    bounds = _example("beam_errors").beam_bounds(rows)["gf"]
+    tp = sum(r["tp"] for r in rows)
+    assert bounds["iou"] == tp / sum(r["tp"] + r["fp"] + r["fn"] for r in rows)
+    beam_glass = sum(r["glass_px"] for r in rows if r["where"] == "beam")
+    assert bounds["beam_share"] == beam_glass / sum(r["glass_px"] for r in rows)
+    assert bounds["iou"] <= bounds["perfect_beam_iou"] <= 1
+    # a lighting the dataset does not hold keeps no frame
+    assert _example("beam_errors").main([str(root), "--split", "train", "--subset", "dark",
+                                         "--model", f"gf={tmp_path / 'gf.safetensors'}", "--threads", "1"]) == []
