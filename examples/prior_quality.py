@@ -6,11 +6,15 @@ prior with each ``--taus`` value (metres: a pixel is a glass candidate where dep
 or is missing). Prints the prior's pixel IoU, precision and recall against the ground truth, and
 how many frames have a prior that lies all off the glass (a false echo).
 
+``--surface-step S`` builds every prior with ``prior.surface_step_rel = S`` (see-through pixels on
+the surface the camera sees at d_r are dropped; glassnav.prior).
+
 ``--rebuild OUT --tau T`` instead writes a copy of the dataset whose radar masks are rebuilt at
-tau = T from the stored depth and d_r (images, ground truth and depth are linked, not copied), to
-train and evaluate on another prior without rendering again.
+tau = T (and ``--surface-step``) from the stored depth and d_r (images, ground truth and depth are
+linked, not copied), to train and evaluate on another prior without rendering again.
 
     python examples/prior_quality.py DATA --taus 0.1,0.3,0.5,0.8,1.2
+    python examples/prior_quality.py DATA --taus 0.8 --surface-step 0.1
     python examples/prior_quality.py DATA --rebuild DATA_TAU08 --tau 0.8
 """
 
@@ -42,11 +46,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--rebuild", metavar="OUT", help="write a copy of the dataset with the prior rebuilt at --tau")
     p.add_argument("--tau", type=float, default=None, help="with --rebuild: prior.tau_m in metres")
+    p.add_argument("--surface-step", type=float, default=None, help="prior.surface_step_rel (default: off)")
     args = p.parse_args(argv)
     manifest = read_manifest(args.data_root)
     if manifest is None or "config" not in manifest:
         raise SystemExit(f"{args.data_root}: no manifest.json with the config (write it with glassnav simulate)")
     config = GlassnavConfig.from_dict(manifest["config"])
+    config = dataclasses.replace(config, prior=dataclasses.replace(config.prior, surface_step_rel=args.surface_step))
     if args.rebuild:
         if args.tau is None:
             raise SystemExit("--rebuild needs --tau")
@@ -98,8 +104,10 @@ def rebuild(src: Path, dst: Path, manifest: dict, config: GlassnavConfig, tau_m:
         cv2.imwrite(str(dst / f["split"] / "radar_mask" / f["file"]), prior.astype(np.uint8) * 255)
     manifest = json.loads(json.dumps(manifest))
     manifest["config"]["prior"]["tau_m"] = tau_m
+    manifest["config"]["prior"]["surface_step_rel"] = config.prior.surface_step_rel
     (dst / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
-    print(f"wrote {dst}: {len(manifest['frames'])} radar masks at tau {tau_m:g} m")
+    print(f"wrote {dst}: {len(manifest['frames'])} radar masks at tau {tau_m:g} m, "
+          f"surface_step_rel {config.prior.surface_step_rel}")
 
 
 if __name__ == "__main__":

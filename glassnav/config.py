@@ -131,6 +131,9 @@ class PriorConfig:
     # oblique walls and the beam's far side (precision 0.72 against 0.54 at 0.1 m on sim_v3's val split,
     # recall 0.26 against 0.28: examples/prior_quality.py) and is what the shipped weights were trained on.
     tau_m: float = 0.80
+    # Drop see-through pixels on the surface the camera sees at d_r (joined to it by depth steps of at most
+    # this share: an oblique or side wall seen farther along). None keeps them all, as the paper does.
+    surface_step_rel: float | None = None
     kernel_px: int = 5
     beamwidth_deg: float | None = None  # None: radar.beamwidth_deg
 
@@ -141,6 +144,8 @@ class PriorConfig:
             raise ConfigError(f"prior.range_select must be 'nearest' or 'strongest', got {self.range_select!r}")
         if self.tau_m < 0 or self.kernel_px < 1:
             raise ConfigError("prior.tau_m must be >= 0 and prior.kernel_px >= 1")
+        if self.surface_step_rel is not None and not 0 < self.surface_step_rel < 1:
+            raise ConfigError(f"prior.surface_step_rel must be None or in (0, 1), got {self.surface_step_rel!r}")
 
 
 #: The segmenter's probability threshold in the nav loop. A glass pixel missed costs more there than a

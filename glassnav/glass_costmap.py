@@ -224,11 +224,13 @@ class GlassCostmap:
             return None
         self.segmenter_source = str(path)
         segmenter = Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))
-        trained_tau_m = segmenter.card.get("training", {}).get("data", {}).get("prior", {}).get("tau_m")
-        if segmenter.uses_radar and trained_tau_m is not None and abs(trained_tau_m - self.config.prior.tau_m) > 1e-6:
-            log.warning("%s was trained on radar priors built with prior.tau_m = %g m, this config builds them "
-                        "with %g m: the model sees a prior unlike its training data", path, trained_tau_m,
-                        self.config.prior.tau_m)
+        trained = segmenter.card.get("training", {}).get("data", {}).get("prior")
+        if segmenter.uses_radar and trained is not None:
+            for key in ("tau_m", "surface_step_rel"):  # the prior's fields that change what the model sees
+                ours, theirs = getattr(self.config.prior, key), trained.get(key)
+                if (ours is None) != (theirs is None) or (ours is not None and abs(ours - theirs) > 1e-6):
+                    log.warning("%s was trained on radar priors built with prior.%s = %s, this config builds them "
+                                "with %s: the model sees a prior unlike its training data", path, key, theirs, ours)
         return segmenter
 
     def _segment(self, rgb: np.ndarray, prior: np.ndarray) -> np.ndarray:

@@ -78,7 +78,31 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
     d = depth_m[v0:v1, u0:u1]
     with np.errstate(invalid="ignore"):
         see_through = ~(d > 0) | (d > range_m + config.tau_m)  # ~(d > 0) also catches NaN
+    if config.surface_step_rel is not None and see_through.any():
+        see_through &= ~_on_reflector_surface(d, range_m, config.tau_m, config.surface_step_rel)
     mask[v0:v1, u0:u1] = see_through
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.kernel_px, config.kernel_px))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+
+
+def _on_reflector_surface(depth_m: np.ndarray, range_m: float, tau_m: float, step_rel: float) -> np.ndarray:
+    """(H, W) bool: valid pixels joined (4-neighbours, each step at most ``step_rel`` of the depth)
+    to a pixel within ``tau_m`` of ``range_m``."""
+    with np.errstate(invalid="ignore"):
+        valid = depth_m > 0
+        d = np.where(valid, depth_m, 0.0)
+        smooth = valid.copy()
+        step_x = np.abs(np.diff(d, axis=1)) > step_rel * np.maximum(d[:, 1:], d[:, :-1])
+        step_y = np.abs(np.diff(d, axis=0)) > step_rel * np.maximum(d[1:], d[:-1])
+    # at a step between two depths the farther pixel leaves its surface, so the two sides stay apart
+    step_x &= valid[:, 1:] & valid[:, :-1]
+    step_y &= valid[1:] & valid[:-1]
+    far_x, far_y = d[:, 1:] > d[:, :-1], d[1:] > d[:-1]
+    smooth[:, 1:] &= ~(step_x & far_x)
+    smooth[:, :-1] &= ~(step_x & ~far_x)
+    smooth[1:] &= ~(step_y & far_y)
+    smooth[:-1] &= ~(step_y & ~far_y)
+    _, label = cv2.connectedComponents(smooth.astype(np.uint8), connectivity=4)
+    at_range = np.unique(label[smooth & (np.abs(d - range_m) <= tau_m)])
+    return np.isin(label, at_range[at_range > 0])

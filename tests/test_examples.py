@@ -1,6 +1,7 @@
 """The examples run and do what they say (small inputs)."""
 
 import importlib.util
+import json
 from pathlib import Path
 
 import cv2
@@ -66,6 +67,14 @@ def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_pat
     for mask in (root / "train" / "radar_mask").glob("*.png"):  # the same tau gives the same masks
         assert np.array_equal(cv2.imread(str(mask), 0), cv2.imread(str(rebuilt / "train" / "radar_mask" / mask.name), 0))
     assert (rebuilt / "train" / "images").is_symlink() and (rebuilt / "manifest.json").is_file()
+
+    # dropping the reflector's own surface only removes candidates, and the manifest says so
+    stepped = tmp_path / "stepped"
+    _example("prior_quality").main([str(root), "--rebuild", str(stepped), "--tau", str(own), "--surface-step", "0.1"])
+    for mask in (root / "train" / "radar_mask").glob("*.png"):
+        before, after = (cv2.imread(str(r / "train" / "radar_mask" / mask.name), 0) > 0 for r in (root, stepped))
+        assert not (after & ~before).any()
+    assert json.loads((stepped / "manifest.json").read_text())["config"]["prior"]["surface_step_rel"] == 0.1
 
 
 def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):

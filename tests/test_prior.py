@@ -63,6 +63,32 @@ def test_tau_sets_the_disagreement_margin():
     assert radar_prior(depth, 3.0, CAM, np.eye(4), PriorConfig(tau_m=0.3), BEAM).sum() == 0
 
 
+def test_surface_step_drops_the_reflector_seen_farther_along_but_keeps_what_is_behind_a_pane():
+    # an oblique wall: 2 m at the left edge to 6 m at the right, the radar's reflector at 2.5 m
+    depth = np.tile(np.linspace(2.0, 6.0, 640, dtype=np.float32), (480, 1))
+    depth[200:260, 330:380] = 9.0  # a pane in that wall: the room behind it, a depth jump away
+    depth[300:340, 330:380] = 0.0  # a pane with no depth through it
+    plain = radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(), BEAM)
+    mask = radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(surface_step_rel=0.1), BEAM)
+    assert plain[150:190, 400:450].all()  # the paper's prior marks the far part of the wall
+    expected = np.zeros_like(mask)
+    expected[200:260, 330:380] = 1
+    expected[300:340, 330:380] = 1
+    assert np.array_equal(mask, expected)
+    # a wall that steps by more than the share between neighbours is two surfaces: kept
+    steps = np.where(np.arange(640) < 320, 2.5, 4.0).astype(np.float32)
+    depth = np.tile(steps, (480, 1))
+    assert radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(surface_step_rel=0.1), BEAM)[:, 320:].any()
+    assert not radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(surface_step_rel=0.7), BEAM).any()
+
+
+def test_surface_step_must_be_a_share():
+    from glassnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="surface_step_rel"):
+        PriorConfig(surface_step_rel=1.5).validate()
+
+
 def _detection(*peaks):
     from glassnav.radar import RadarDetection, RadarPeak
 

@@ -87,10 +87,14 @@ def test_glass_costmap_loads_the_configured_model(model_file, small_camera):
 def test_glass_costmap_warns_when_its_prior_is_not_the_one_the_model_was_trained_on(tmp_path, small_camera, caplog):
     model = create_model("glassformer_b0_fast")
     path = tmp_path / "tau.safetensors"
-    save_model(model, path, {**model.default_card, "input_size": [64, 96], "training": {"data": {"prior": {"tau_m": 0.8}}}})
+    trained = {"tau_m": 0.8, "surface_step_rel": 0.1}
+    save_model(model, path, {**model.default_card, "input_size": [64, 96], "training": {"data": {"prior": trained}}})
     config = dataclasses.replace(GlassnavConfig(), camera=small_camera, model=ModelConfig(path=str(path)))
-    for tau_m, warnings in ((0.8, 0), (0.1, 1)):
+    for tau_m, step, warned in ((0.8, 0.1, []), (0.1, 0.1, ["tau_m = 0.8"]), (0.8, None, ["surface_step_rel = 0.1"]),
+                                (0.1, 0.2, ["tau_m = 0.8", "surface_step_rel = 0.1"])):
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger="glassnav"):
-            GlassCostmap(dataclasses.replace(config, prior=dataclasses.replace(config.prior, tau_m=tau_m)))
-        assert sum("prior.tau_m = 0.8 m" in r.message for r in caplog.records) == warnings
+            GlassCostmap(dataclasses.replace(config, prior=dataclasses.replace(config.prior, tau_m=tau_m,
+                                                                               surface_step_rel=step)))
+        assert [w for w in ("tau_m = 0.8", "surface_step_rel = 0.1")
+                if any(f"prior.{w}," in r.message for r in caplog.records)] == warned
