@@ -7,7 +7,8 @@ or is missing). Prints the prior's pixel IoU, precision and recall against the g
 how many frames have a prior that lies all off the glass (a false echo).
 
 ``--surface-step S`` builds every prior with ``prior.surface_step_rel = S`` (see-through pixels on
-the surface the camera sees at d_r are dropped; glassnav.prior).
+the surface the camera sees at d_r are dropped; glassnav.prior), ``off`` without that step; by
+default as the dataset's manifest says (off for a manifest written before the setting existed).
 
 ``--rebuild OUT --tau T`` instead writes a copy of the dataset whose radar masks are rebuilt at
 tau = T (and ``--surface-step``) from the stored depth and d_r (images, ground truth and depth are
@@ -46,13 +47,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--split", default="test", choices=("train", "val", "test"))
     p.add_argument("--rebuild", metavar="OUT", help="write a copy of the dataset with the prior rebuilt at --tau")
     p.add_argument("--tau", type=float, default=None, help="with --rebuild: prior.tau_m in metres")
-    p.add_argument("--surface-step", type=float, default=None, help="prior.surface_step_rel (default: off)")
+    p.add_argument("--surface-step", default=None, help="prior.surface_step_rel, or off (default: the dataset's)")
     args = p.parse_args(argv)
     manifest = read_manifest(args.data_root)
     if manifest is None or "config" not in manifest:
         raise SystemExit(f"{args.data_root}: no manifest.json with the config (write it with glassnav simulate)")
     config = GlassnavConfig.from_dict(manifest["config"])
-    config = dataclasses.replace(config, prior=dataclasses.replace(config.prior, surface_step_rel=args.surface_step))
+    if args.surface_step is None:  # a manifest without the key predates the setting: built without it
+        step = manifest["config"].get("prior", {}).get("surface_step_rel")
+    else:
+        step = None if args.surface_step == "off" else float(args.surface_step)
+    config = dataclasses.replace(config, prior=dataclasses.replace(config.prior, surface_step_rel=step))
     if args.rebuild:
         if args.tau is None:
             raise SystemExit("--rebuild needs --tau")

@@ -132,8 +132,11 @@ class PriorConfig:
     # recall 0.26 against 0.28: examples/prior_quality.py) and is what the shipped weights were trained on.
     tau_m: float = 0.80
     # Drop see-through pixels on the surface the camera sees at d_r (joined to it by depth steps of at most
-    # this share: an oblique or side wall seen farther along). None keeps them all, as the paper does.
-    surface_step_rel: float | None = None
+    # this share: an oblique or side wall seen farther along). None keeps them all, as the paper does. At
+    # 0.1 the frames whose prior lies all off the glass fall from 31 of 160 to 6 of 135 on sim_v3's val
+    # split, precision 0.72 -> 0.90, recall 0.26 -> 0.24 (examples/prior_quality.py --surface-step); the
+    # shipped GlassFormer was trained on these priors.
+    surface_step_rel: float | None = 0.1
     kernel_px: int = 5
     beamwidth_deg: float | None = None  # None: radar.beamwidth_deg
 
@@ -151,8 +154,9 @@ class PriorConfig:
 #: The segmenter's probability threshold in the nav loop. A glass pixel missed costs more there than a
 #: false one (the camera then clears the cell; a false pixel still needs the radar's range and depth that
 #: sees past it), so it maximises F2 (recall weighted 4:1) on the validation split rather than IoU:
-#: `glassnav evaluate /work/data/sim_v3_tau08 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
-#: with the shipped weights gave F2 0.864, 0.866, 0.864, 0.861, 0.855, 0.839 (2026-12-14, docs/model.md).
+#: `glassnav evaluate /work/data/sim_v3_tau08_ss10 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
+#: with the shipped weights gave F2 0.901, 0.901, 0.898, 0.894, 0.889, 0.876 (2026-12-14, docs/model.md);
+#: 0.25 keeps the higher precision of the tie.
 MASK_THRESHOLD = 0.25
 
 
@@ -162,8 +166,8 @@ class ModelConfig:
     models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
     ``'none'``: the radar prior is the glass mask.
 
-    The shipped model is the default: over every built-in scene and lighting it holds 95.6 % of the
-    glass against the prior's 87.1 %, with 2.1 % against 1.5 % false obstacles (docs/benchmarks.md).
+    The shipped model is the default: over every built-in scene and lighting it holds 95.9 % of the
+    glass against the prior's 87.1 %, with 1.8 % against 1.4 % false obstacles (docs/benchmarks.md).
     """
 
     path: str = "default"

@@ -46,7 +46,8 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
     if figures_dir is not None:
         figures["stages"] = stage_figure(rows, Path(figures_dir) / "stage_times.png")
     return {"rows": rows, "size": f"{size[0]}x{size[1]}", "max_frames": max_frames, "weights": weights.name if weights else None,
-            "lightings": list(lightings), "figures": {k: str(v) for k, v in figures.items()}}
+            "lightings": list(lightings), "figures": {k: str(v) for k, v in figures.items()},
+            "scenes": None if scenes is None else list(scenes)}
 
 
 def _on_truth(grid: GridMap, truth: GridMap) -> np.ndarray:
@@ -130,7 +131,9 @@ def maps_markdown(result: dict, command: str, machine: str, figure_link_prefix: 
     rows = result["rows"]
     lines = ["## Map quality: glassnav against the depth-only grid and OctoMap", "", f"Command: `{command}`  ",
              f"Machine: {machine}  ", f"Date: {datetime.date.today().isoformat()}", "",
-             f"Every built-in scene, rendered at {result['size']} along its trajectory"
+             ("Every built-in scene" if result.get("scenes") is None else "Each of the scenes "
+              + ", ".join(f"`{n}`" for n in result["scenes"]))
+             + f", rendered at {result['size']} along its trajectory"
              + (f" (its first {result['max_frames']} frames)" if result.get("max_frames") else "")
              + "; the depth-only grid, "
              "OctoMap, the radar prior, the prior with the tracker, the segmenter "

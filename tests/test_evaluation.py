@@ -156,3 +156,8 @@ def test_map_benchmark_takes_a_generated_scene_by_name():
     assert {r["scene"] for r in result["rows"]} == {"generated_3"}
     assert {"depth_only", "prior", "model"} <= set(rows)
     assert all(0.0 <= r["glass_recall"] <= 1.0 for r in rows.values() if r["glass_recall"] == r["glass_recall"])
+    from glassnav.evaluation_report import maps_markdown
+
+    text = maps_markdown(result, "glassnav bench --only maps --scenes generated_3", "test machine")
+    assert "Each of the scenes `generated_3`, rendered at 160x120 along its trajectory (its first 4 frames)" in text
+    assert "Every built-in scene" not in text

@@ -68,13 +68,18 @@ def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_pat
         assert np.array_equal(cv2.imread(str(mask), 0), cv2.imread(str(rebuilt / "train" / "radar_mask" / mask.name), 0))
     assert (rebuilt / "train" / "images").is_symlink() and (rebuilt / "manifest.json").is_file()
 
-    # dropping the reflector's own surface only removes candidates, and the manifest says so
-    stepped = tmp_path / "stepped"
-    _example("prior_quality").main([str(root), "--rebuild", str(stepped), "--tau", str(own), "--surface-step", "0.1"])
+    # dropping the reflector's own surface only removes candidates, and the manifest says which prior it holds
+    plain, stepped = tmp_path / "plain", tmp_path / "stepped"
+    _example("prior_quality").main([str(root), "--rebuild", str(plain), "--tau", str(own), "--surface-step", "off"])
+    _example("prior_quality").main([str(root), "--rebuild", str(stepped), "--tau", str(own), "--surface-step", "0.05"])
+    dropped = 0
     for mask in (root / "train" / "radar_mask").glob("*.png"):
-        before, after = (cv2.imread(str(r / "train" / "radar_mask" / mask.name), 0) > 0 for r in (root, stepped))
+        before, after = (cv2.imread(str(r / "train" / "radar_mask" / mask.name), 0) > 0 for r in (plain, stepped))
         assert not (after & ~before).any()
-    assert json.loads((stepped / "manifest.json").read_text())["config"]["prior"]["surface_step_rel"] == 0.1
+        dropped += int((before & ~after).sum())
+    assert dropped > 0
+    for folder, step in ((plain, None), (stepped, 0.05)):
+        assert json.loads((folder / "manifest.json").read_text())["config"]["prior"]["surface_step_rel"] == step
 
 
 def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):

@@ -68,7 +68,7 @@ def test_surface_step_drops_the_reflector_seen_farther_along_but_keeps_what_is_b
     depth = np.tile(np.linspace(2.0, 6.0, 640, dtype=np.float32), (480, 1))
     depth[200:260, 330:380] = 9.0  # a pane in that wall: the room behind it, a depth jump away
     depth[300:340, 330:380] = 0.0  # a pane with no depth through it
-    plain = radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(), BEAM)
+    plain = radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(surface_step_rel=None), BEAM)
     mask = radar_prior(depth, 2.5, CAM, np.eye(4), PriorConfig(surface_step_rel=0.1), BEAM)
     assert plain[150:190, 400:450].all()  # the paper's prior marks the far part of the wall
     expected = np.zeros_like(mask)
