@@ -54,8 +54,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
         models[name] = Segmenter.from_file(path, SegmenterConfig("torch", args.threads, 0.5))
     counts: dict[tuple[str, str, str], np.ndarray] = {}  # (class, model, where) -> tp, fp, fn
     frames: dict[str, int] = {}
+    lightings = SUBSETS[args.subset]
     for record in manifest["frames"]:
-        lightings = SUBSETS[args.subset]
         if record["split"] != args.split or (lightings is not None and record.get("lighting") not in lightings):
             continue
         rgb, prior, gt = read_frame(root, args.split, record["file"])
