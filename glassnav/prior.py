@@ -77,8 +77,10 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
     u0, v0, u1, v1 = roi
     d = depth_m[v0:v1, u0:u1]
     with np.errstate(invalid="ignore"):
-        see_through = ~(d > 0) | (d > range_m + config.tau_m)  # ~(d > 0) also catches NaN
-    if config.surface_step_rel is not None and see_through.any():
+        seen_past = d > range_m + config.tau_m
+        see_through = ~(d > 0) | seen_past  # ~(d > 0) also catches NaN
+    # a pixel without depth is on no surface: the surface check only matters where depth reads past d_r
+    if config.surface_step_rel is not None and seen_past.any():
         see_through &= ~_on_reflector_surface(d, range_m, config.tau_m, config.surface_step_rel)
     mask[v0:v1, u0:u1] = see_through
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.kernel_px, config.kernel_px))
