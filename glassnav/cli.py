@@ -102,6 +102,11 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="with --dataset: seed of the generator and the splits")
     p.add_argument("--no-builtin", action="store_true", help="with --dataset: generated scenes only")
     p.add_argument("--workers", type=int, default=1, help="with --dataset: render scenes in this many processes")
+    p.add_argument("--views", choices=("trajectory", "facing"), default="trajectory",
+                   help="with --dataset: frames along each trajectory, or standing in front of the panes "
+                        "facing them, as the paper's capture (default: %(default)s)")
+    p.add_argument("--splits", default="train,val,test",
+                   help="with --dataset: comma list of the splits to render (default: %(default)s)")
     p.add_argument("--list", action="store_true", help="list the built-in scenes")
     p.set_defaults(func=_simulate)
 
@@ -271,8 +276,9 @@ def _simulate(args) -> int:
         scenes = [] if args.no_builtin else [library.builtin(n) for n in library.builtin_names()]
         scenes += [library.generate(args.seed * 100_000 + i) for i in range(args.generated)]
         root = simulate_dataset(args.dataset, scenes, frames_per_scene=args.frames or 20, size=size,
-                                seed=args.seed, progress=not args.quiet, workers=args.workers)
-        print(f"wrote {root}/{{train,val,test}}/{{images,radar_mask,gt_masks,depth}} and {root}/manifest.json")
+                                seed=args.seed, progress=not args.quiet, workers=args.workers, views=args.views,
+                                splits=tuple(s.strip() for s in args.splits.split(",") if s.strip()))
+        print(f"wrote {root}/{{{args.splits}}}/{{images,radar_mask,gt_masks,depth}} and {root}/manifest.json")
         return 0
     if not (args.scene and args.out):
         raise GlassnavError("simulate needs SCENE and OUT (or --dataset ROOT, or --list)")

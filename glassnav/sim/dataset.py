@@ -10,6 +10,11 @@ ROOT/manifest.json                       every frame: split, scene, lighting, d_
 Splits are by scene, never by frame, so no view of a test scene is seen in training. Every scene is
 rendered under each requested lighting condition, so the test split holds a low-light subset
 (``dim``/``dark``) and a mixed one; the manifest tags each frame's lighting to select them.
+
+``views="trajectory"`` takes the frames along each scene's trajectory; ``views="facing"`` stands in
+front of the panes and looks at them (``sim.views``), as the paper's capture did. ``splits`` renders
+only some splits, with the same scene assignment (so a facing test set of a trajectory dataset's
+test scenes holds no scene its training split saw).
 """
 
 from __future__ import annotations
@@ -24,15 +29,18 @@ from pathlib import Path
 import numpy as np
 
 from glassnav.config import GlassnavConfig
+from glassnav.errors import ConfigError
 from glassnav.prior import prior_range, radar_prior
 from glassnav.radar import detect
 from glassnav.sim.geometry import build
 from glassnav.sim.scene import LIGHTING, Scene
 from glassnav.sim.simulate import Rig, poses, render_frame, write_png
+from glassnav.sim.views import facing_glass
 
 SPLITS = ("train", "val", "test")
 LOW_LIGHT = ("dim", "dark")
 SUBDIRS = ("images", "radar_mask", "gt_masks", "depth")
+VIEWS = ("trajectory", "facing")
 
 
 def assign_splits(scenes: list[Scene], fractions: tuple[float, float, float] = (0.7, 0.15, 0.15),
@@ -55,21 +63,26 @@ def assign_splits(scenes: list[Scene], fractions: tuple[float, float, float] = (
 def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_scene: int = 20,
                      lightings: tuple[str, ...] = LIGHTING, size: tuple[int, int] | None = None,
                      config: GlassnavConfig | None = None, seed: int = 0, progress: bool = False,
-                     workers: int = 1) -> Path:
+                     workers: int = 1, views: str = "trajectory", splits: tuple[str, ...] = SPLITS) -> Path:
     """Render ``frames_per_scene`` frames of every scene under each lighting into ``root``.
 
     ``workers`` > 1 renders scenes in that many processes; every frame depends only on its scene,
     lighting and index, so the files and the manifest are the same for any number of workers."""
+    if views not in VIEWS:
+        raise ConfigError(f"views: expected one of {VIEWS}, got {views!r}")
+    if not splits or set(splits) - set(SPLITS):
+        raise ConfigError(f"splits: expected some of {SPLITS}, got {splits!r}")
     root = Path(root)
     config = config or GlassnavConfig()
-    splits = assign_splits(scenes, seed=seed)
-    for split in SPLITS:
+    assigned = assign_splits(scenes, seed=seed)
+    for split in splits:
         for sub in SUBDIRS:
             (root / split / sub).mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
-    jobs = [(scene, root / splits[scene.name], lightings, frames_per_scene, size, config) for scene in scenes]
-    bar = tqdm(total=len(scenes), unit="scene", disable=not progress)
+    jobs = [(scene, root / assigned[scene.name], lightings, frames_per_scene, size, config, views)
+            for scene in scenes if assigned[scene.name] in splits]
+    bar = tqdm(total=len(jobs), unit="scene", disable=not progress)
     per_scene = []
     pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
     with pool or contextlib.nullcontext():
@@ -77,7 +90,7 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
             per_scene.append(records)
             bar.update(1)
     bar.close()
-    manifest = {"format": "glassnav-dataset", "version": 1, "splits": splits,
+    manifest = {"format": "glassnav-dataset", "version": 1, "splits": assigned, "views": views,
                 "frames": [r for records, _ in per_scene for r in records],
                 "camera": per_scene[-1][1] if per_scene else None,
                 "lightings": list(lightings), "config": dataclasses.asdict(config)}
@@ -95,14 +108,18 @@ def stored_prior(depth: np.ndarray, range_m: float | None, camera, camera_from_r
 
 def _render_scene(job) -> tuple[list[dict], dict | None]:
     """Render one scene under every lighting into its split folder: its manifest records and camera."""
-    scene, out, lightings, frames_per_scene, size, config = job
+    scene, out, lightings, frames_per_scene, size, config, views = job
     geometry = build(scene)
     records, camera = [], None
     for lighting in lightings:
         lit = scene.with_lighting(lighting)
         rig = Rig.for_scene(lit, size)
         camera = dataclasses.asdict(rig.camera)
-        for i, world_from_base in enumerate(poses(lit, frames_per_scene)):
+        if views == "facing":
+            chosen = facing_glass(lit, geometry, frames_per_scene, float(rig.base_from_camera[2, 3]))
+        else:
+            chosen = poses(lit, frames_per_scene)
+        for i, world_from_base in enumerate(chosen):
             frame, iq = render_frame(geometry, lit, rig, world_from_base, i)
             range_m = prior_range(detect(iq, rig.radar, config.peaks), config.prior, config.peaks.method)
             prior = stored_prior(frame.depth, range_m, rig.camera, rig.camera_from_radar, config.prior,
