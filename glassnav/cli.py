@@ -280,6 +280,8 @@ def _simulate(args) -> int:
                                 splits=tuple(s.strip() for s in args.splits.split(",") if s.strip()))
         print(f"wrote {root}/{{{args.splits}}}/{{images,radar_mask,gt_masks,depth}} and {root}/manifest.json")
         return 0
+    if args.views != "trajectory" or args.splits != "train,val,test":
+        raise GlassnavError("simulate: --views and --splits need --dataset ROOT (a session follows the trajectory)")
     if not (args.scene and args.out):
         raise GlassnavError("simulate needs SCENE and OUT (or --dataset ROOT, or --list)")
     from glassnav.sim.simulate import simulate_session

@@ -87,3 +87,5 @@ def test_simulate_cli_facing_test_split(tmp_path, capsys):
     assert manifest["views"] == "facing" and len(manifest["frames"]) == 5  # one per lighting
     assert main(["simulate", "--dataset", str(tmp_path / "x"), "--splits", "test,holdout"]) == 2
     assert "splits" in capsys.readouterr().err
+    assert main(["simulate", "pane_room", str(tmp_path / "s"), "--views", "facing"]) == 2
+    assert "--dataset" in capsys.readouterr().err
