@@ -27,6 +27,7 @@ from glassnav.sim import camera as sim_camera
 from glassnav.sim import library
 from glassnav.sim.geometry import build
 from glassnav.sim.simulate import Rig, poses, render_frame, write_png
+from glassnav.sim.views import facing_glass
 
 
 def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | None = None) -> Path:
@@ -47,10 +48,14 @@ def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | No
         scene = library.resolve(name).with_lighting("dark")
         rig, geometry = Rig.for_scene(scene, size), build(scene)
         rendered = sum(r["scene"] == name and r["lighting"] == "dark" for r in manifest["frames"])
-        trajectory = poses(scene, rendered)  # the poses the dataset rendered
+        if manifest.get("views") == "facing":  # the poses the dataset rendered
+            chosen = facing_glass(scene, geometry, manifest.get("frames_per_scene", rendered),
+                                  float(rig.base_from_camera[2, 3]))
+        else:
+            chosen = poses(scene, rendered)
         for r in records:
             i = int(Path(r["file"]).stem.rsplit("_", 1)[1])
-            frame, _ = render_frame(geometry, scene, rig, trajectory[i], i, lighting=level)  # same noise draw
+            frame, _ = render_frame(geometry, scene, rig, chosen[i], i, lighting=level)  # same noise draw
             write_png(out / "test" / "images" / r["file"], frame.rgb)
             for sub in ("radar_mask", "gt_masks"):
                 shutil.copyfile(data_root / "test" / sub / r["file"], out / "test" / sub / r["file"])

@@ -48,6 +48,19 @@ def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
     assert "| 10 |" in (tmp_path / "sweep" / "results.md").read_text()
 
 
+def test_darkness_sweep_rerenders_facing_views_at_their_poses(tmp_path):
+    scenes = [library.generate(s) for s in range(3)]
+    root = simulate_dataset(tmp_path / "f", scenes, frames_per_scene=2, lightings=("dark",), size=(96, 72),
+                            views="facing", splits=("test",))
+    _example("darkness_sweep").main([str(root), "--factors", "1", "--model", "radar_overlay",
+                                     "--out", str(tmp_path / "sweep")])
+    same = tmp_path / "sweep" / "x1" / "test" / "images"
+    names = sorted(p.name for p in same.glob("*.png"))
+    assert len(names) == 2
+    for name in names:
+        assert np.array_equal(cv2.imread(str(same / name)), cv2.imread(str(root / "test" / "images" / name)))
+
+
 def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_path):
     scenes = [library.generate(s) for s in range(4)]
     root = simulate_dataset(tmp_path / "d", scenes, frames_per_scene=3, lightings=("daylight",), size=(96, 72))

@@ -91,6 +91,7 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
             bar.update(1)
     bar.close()
     manifest = {"format": "glassnav-dataset", "version": 1, "splits": assigned, "views": views,
+                "frames_per_scene": frames_per_scene,
                 "frames": [r for records, _ in per_scene for r in records],
                 "camera": per_scene[-1][1] if per_scene else None,
                 "lightings": list(lightings), "config": dataclasses.asdict(config)}
