@@ -5,7 +5,7 @@ ROOT/{train,val,test}/images/*.png       RGB
 ROOT/{train,val,test}/radar_mask/*.png   the radar prior from glassnav.prior (0 / 255)
 ROOT/{train,val,test}/gt_masks/*.png     ground-truth glass (0 / 255)
 ROOT/{train,val,test}/depth/*.png        16-bit depth, units of camera.depth_scale_m
-ROOT/manifest.json                       every frame: split, scene, lighting, d_r; the config used
+ROOT/manifest.json                       every frame: split, scene, lighting, d_r; the views, the config used
 ```
 Splits are by scene, never by frame, so no view of a test scene is seen in training. Every scene is
 rendered under each requested lighting condition, so the test split holds a low-light subset

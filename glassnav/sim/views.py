@@ -29,9 +29,9 @@ def facing_glass(scene: Scene, geometry: SceneGeometry, n: int, eye_height_m: fl
     found after TRIES draws); deterministic in ``scene.seed``.
 
     Each view stands DISTANCE_M from a point in the middle half of a pane, on the side the scene's
-    trajectory is on (one in five from the other side, where that lies inside the scene), heading at the pane within
-    YAW_JITTER_DEG of its normal, with a clear line of sight at ``eye_height_m``: the first surface
-    the ray to the point meets is that pane.
+    trajectory is on (one in five from the other side, where that lies inside the scene), heading
+    at the pane within YAW_JITTER_DEG of its normal, with a clear line of sight at ``eye_height_m``:
+    the first surface the ray to the point meets is that pane.
     """
     if not scene.glass or n <= 0:
         return []
