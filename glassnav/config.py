@@ -155,8 +155,8 @@ class PriorConfig:
 #: false one (the camera then clears the cell; a false pixel still needs the radar's range and depth that
 #: sees past it), so it maximises F2 (recall weighted 4:1) on the validation split rather than IoU:
 #: `glassnav evaluate /work/data/sim_v3_tau08_ss10 --split val --subsets mixed --thresholds 0.2,0.25,0.3,0.35,0.4,0.5`
-#: with the shipped weights gave F2 0.908, 0.908, 0.906, 0.902, 0.898, 0.885 (2026-12-14, docs/model.md);
-#: 0.25 is the best by 0.0002, with the higher precision.
+#: with the shipped weights gave F2 0.913, 0.913, 0.910, 0.906, 0.901, 0.888 (2026-12-14, docs/model.md);
+#: 0.25 is the best by 0.0003, with the higher precision.
 MASK_THRESHOLD = 0.25
 
 
@@ -166,7 +166,7 @@ class ModelConfig:
     models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
     ``'none'``: the radar prior is the glass mask.
 
-    The shipped model is the default: over every built-in scene and lighting it holds 96.3 % of the
+    The shipped model is the default: over every built-in scene and lighting it holds 96.0 % of the
     glass against the prior's 87.1 %, with 1.9 % against 1.4 % false obstacles (docs/benchmarks.md).
     """
 
