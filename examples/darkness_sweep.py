@@ -26,8 +26,8 @@ from glassnav.model.evaluate import evaluate, models_from_args
 from glassnav.sim import camera as sim_camera
 from glassnav.sim import library
 from glassnav.sim.geometry import build
-from glassnav.sim.simulate import Rig, poses, render_frame, write_png
-from glassnav.sim.views import facing_glass
+from glassnav.sim.dataset import frame_poses
+from glassnav.sim.simulate import Rig, render_frame, write_png
 
 
 def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | None = None) -> Path:
@@ -48,11 +48,8 @@ def darker_split(data_root: Path, out: Path, factor: float, max_frames: int | No
         scene = library.resolve(name).with_lighting("dark")
         rig, geometry = Rig.for_scene(scene, size), build(scene)
         rendered = sum(r["scene"] == name and r["lighting"] == "dark" for r in manifest["frames"])
-        if manifest.get("views") == "facing":  # the poses the dataset rendered
-            chosen = facing_glass(scene, geometry, manifest.get("frames_per_scene", rendered),
-                                  float(rig.base_from_camera[2, 3]))
-        else:
-            chosen = poses(scene, rendered)
+        chosen = frame_poses(scene, geometry, rig, manifest.get("views", "trajectory"),  # the poses it rendered
+                             manifest.get("frames_per_scene", rendered))
         for r in records:
             i = int(Path(r["file"]).stem.rsplit("_", 1)[1])
             frame, _ = render_frame(geometry, scene, rig, chosen[i], i, lighting=level)  # same noise draw

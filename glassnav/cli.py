@@ -11,6 +11,8 @@ from pathlib import Path
 
 from glassnav.errors import GlassnavError
 
+ALL_SPLITS = "train,val,test"  # simulate --splits: every split (glassnav.sim.dataset.SPLITS)
+
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
@@ -105,7 +107,7 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--views", choices=("trajectory", "facing"), default="trajectory",
                    help="with --dataset: frames along each trajectory, or standing in front of the panes "
                         "facing them, as the paper's capture (default: %(default)s)")
-    p.add_argument("--splits", default="train,val,test",
+    p.add_argument("--splits", default=ALL_SPLITS,
                    help="with --dataset: comma list of the splits to render (default: %(default)s)")
     p.add_argument("--list", action="store_true", help="list the built-in scenes")
     p.set_defaults(func=_simulate)
@@ -280,7 +282,7 @@ def _simulate(args) -> int:
                                 splits=tuple(s.strip() for s in args.splits.split(",") if s.strip()))
         print(f"wrote {root}/{{{args.splits}}}/{{images,radar_mask,gt_masks,depth}} and {root}/manifest.json")
         return 0
-    if args.views != "trajectory" or args.splits != "train,val,test":
+    if args.views != "trajectory" or args.splits != ALL_SPLITS:
         raise GlassnavError("simulate: --views and --splits need --dataset ROOT (a session follows the trajectory)")
     if not (args.scene and args.out):
         raise GlassnavError("simulate needs SCENE and OUT (or --dataset ROOT, or --list)")

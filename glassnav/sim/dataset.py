@@ -107,6 +107,13 @@ def stored_prior(depth: np.ndarray, range_m: float | None, camera, camera_from_r
     return radar_prior(depth_m, range_m, camera, camera_from_radar, prior_config, beamwidth_deg)
 
 
+def frame_poses(scene: Scene, geometry, rig: Rig, views: str, frames_per_scene: int) -> list[np.ndarray]:
+    """world_from_base of the frames a dataset renders of ``scene`` (the same under every lighting)."""
+    if views == "facing":
+        return facing_glass(scene, geometry, frames_per_scene, float(rig.base_from_camera[2, 3]))
+    return poses(scene, frames_per_scene)
+
+
 def _render_scene(job) -> tuple[list[dict], dict | None]:
     """Render one scene under every lighting into its split folder: its manifest records and camera."""
     scene, out, lightings, frames_per_scene, size, config, views = job
@@ -116,11 +123,7 @@ def _render_scene(job) -> tuple[list[dict], dict | None]:
         lit = scene.with_lighting(lighting)
         rig = Rig.for_scene(lit, size)
         camera = dataclasses.asdict(rig.camera)
-        if views == "facing":
-            chosen = facing_glass(lit, geometry, frames_per_scene, float(rig.base_from_camera[2, 3]))
-        else:
-            chosen = poses(lit, frames_per_scene)
-        for i, world_from_base in enumerate(chosen):
+        for i, world_from_base in enumerate(frame_poses(lit, geometry, rig, views, frames_per_scene)):
             frame, iq = render_frame(geometry, lit, rig, world_from_base, i)
             range_m = prior_range(detect(iq, rig.radar, config.peaks), config.prior, config.peaks.method)
             prior = stored_prior(frame.depth, range_m, rig.camera, rig.camera_from_radar, config.prior,
