@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -25,6 +26,9 @@ def main(argv: list[str] | None = None) -> int:
     except GlassnavError as exc:
         print(f"glassnav: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader of stdout went away (`glassnav radar FILE | head`): not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit flush cannot fail again
+        return 0
 
 
 def _parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -173,6 +177,8 @@ def _replay(args) -> int:
     if args.tracking is not None:
         config = dataclasses.replace(config, tracking=args.tracking)
     visualizer = None
+    if args.rrd and not Path(args.rrd).absolute().parent.is_dir():
+        raise GlassnavError(f"--rrd {args.rrd}: no folder {Path(args.rrd).absolute().parent} to write it in")
     if args.rerun or args.rrd:
         from glassnav.viz import make_visualizer
 
@@ -198,8 +204,9 @@ def _replay(args) -> int:
     c, v = summary.cells, summary.voxels
     maps = [f"{c['occupied']} occupied cells ({c['glass']} glass), {c['free']} free"] if c else []
     maps += [f"{v['occupied']} occupied voxels ({v['glass']} glass)"] if v else []
+    timing = f"median update {_total(summary.timing_ms):.1f} ms" if summary.timing_ms else "no frame timed"
     print(f"{summary.integrated}/{summary.frames} frames integrated, {len(summary.skipped)} skipped; "
-          f"{'; '.join(maps)}; median update {summary.timing_ms and _total(summary.timing_ms):.1f} ms")
+          f"{'; '.join(maps + [timing])}")
     written = sorted(Path(p).name for p in summary.outputs.values())
     print(f"wrote into {args.out}: {', '.join(written)}")
     return 0
@@ -244,6 +251,10 @@ def _demo(args) -> int:
     out = Path(args.out)
     scene = resolve(args.scene or DEMO_SCENE)
     session = out / "session"
+    if (session / "gt" / "scene.json").is_file():  # the session a demo simulated before (no recording has gt/)
+        import shutil
+
+        shutil.rmtree(session)
     print(f"simulating scene '{scene.name}' ({scene.lighting}), at most {args.frames} frames -> {session}")
     simulate_session(scene, session, max_frames=args.frames, progress=not args.quiet)
     truth = load_map(session / "gt" / "map.npz")

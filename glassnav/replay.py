@@ -24,6 +24,7 @@ from glassnav.exports import write_json
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.readers import FrameFailure, open_recording
 from glassnav.signals import StopOnSignal
+from glassnav.state import read_extra
 
 log = logging.getLogger("glassnav")
 
@@ -73,11 +74,16 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     checkpoint = out / CHECKPOINT
     summary = ReplaySummary(session=str(session.path), reader=session.kind, segmenter=costmap.segmenter_source,
                             frames=len(session))
+    recording = {"path": str(Path(session.path).resolve()), "reader": session.kind, "frames": len(session)}
     progress_state = {"consumed": 0, "timings": {}, "statuses": {}, "integrated": 0, "skipped": []}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise GlassnavError(f"{out}: cannot create the output folder ({exc.strerror or exc})") from None
     if resume:
         if not checkpoint.is_file():
             raise CheckpointError(f"{checkpoint}: no checkpoint to resume from (replay with --checkpoint-every N)")
-        progress_state = costmap.load_state(checkpoint)["replay"]
+        progress_state = _resume_state(costmap, checkpoint, recording)
         summary.integrated, summary.skipped = progress_state["integrated"], progress_state["skipped"]
         summary.resumed_from = progress_state["consumed"]
     timings: dict[str, list[float]] = progress_state["timings"]
@@ -86,9 +92,9 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
 
     def save_checkpoint() -> None:
         costmap.save_state(checkpoint, {"replay": {"consumed": consumed, "timings": timings, "statuses": dict(statuses),
-                                                   "integrated": summary.integrated, "skipped": summary.skipped}})
+                                                   "integrated": summary.integrated, "skipped": summary.skipped,
+                                                   "recording": recording}})
 
-    out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     bar = _progress(len(session), progress)
     bar.update(consumed)
@@ -117,6 +123,27 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     summary.timing_ms = {k: _stats(v) for k, v in timings.items()}
     write_outputs(costmap, out, summary)
     return summary
+
+
+def _resume_state(costmap: GlassCostmap, checkpoint: Path, recording: dict) -> dict:
+    """The replay progress saved in ``checkpoint``, once it is known to be this recording's; the
+    costmap's state is restored only then (a checkpoint of another recording leaves it as it was)."""
+    extra = read_extra(checkpoint)
+    saved = extra.get("replay") if isinstance(extra, dict) else None
+    if not isinstance(saved, dict):
+        raise CheckpointError(f"{checkpoint}: holds no replay progress (a GlassCostmap.save_state file?)")
+    made_from = saved.get("recording")
+    if made_from != recording:
+        raise CheckpointError(f"{checkpoint}: made from another recording ({_describe(made_from)}); this is "
+                              f"{_describe(recording)}. Replay into a new --out, or without --resume")
+    costmap.load_state(checkpoint)
+    return saved
+
+
+def _describe(recording) -> str:
+    if not isinstance(recording, dict):
+        return "not recorded"
+    return f"{recording.get('reader')} {recording.get('path')}, {recording.get('frames')} frames"
 
 
 def _frames_from(session, start: int):

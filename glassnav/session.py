@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
-from glassnav.errors import GlassnavError, SessionError
+from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
 
 log = logging.getLogger("glassnav")
@@ -82,9 +82,10 @@ class Session:
     kind = "session"
 
     def __init__(self, root: Path, camera: CameraConfig, radar: RadarConfig, base_from_camera: np.ndarray,
-                 camera_from_radar: np.ndarray, records: list[FrameRecord]):
+                 camera_from_radar: np.ndarray, records: list[FrameRecord], radar_fields: tuple[str, ...] = RADAR_FIELDS):
         self.root, self.camera, self.radar = root, camera, radar
         self.base_from_camera, self.camera_from_radar, self.records = base_from_camera, camera_from_radar, records
+        self.radar_fields = tuple(radar_fields)  # the radar fields session.json gives (the rest: the config's)
 
     @property
     def path(self) -> Path:
@@ -122,11 +123,11 @@ class Session:
         root = Path(path)
         if root.name == "session.json":
             root = root.parent
-        header = _read_header(root / "session.json")
+        *header, radar_fields = _read_header(root / "session.json")
         records = _read_frames(root / "frames.csv", root)
         if not records:
             raise SessionError("no frames: expected a row per frame after the header", path=str(root / "frames.csv"))
-        return cls(root, *header, records)
+        return cls(root, *header, records, radar_fields=radar_fields)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -150,15 +151,27 @@ class Session:
         return self.root / rel
 
     def apply_to(self, config: GlassnavConfig) -> GlassnavConfig:
-        """``config`` with this session's camera intrinsics, radar configuration and extrinsics."""
-        camera = dataclasses.replace(config.camera, **{k: getattr(self.camera, k) for k in CAMERA_FIELDS})
-        return dataclasses.replace(config, camera=camera, radar=self.radar,
+        """``config`` with this session's camera intrinsics, the radar fields its session.json gives and
+        its extrinsics; the other radar fields stay as ``config`` has them. Where ``config`` set one of
+        these to other than its default, the recording's value wins, with a warning."""
+        recorded = {"camera": {k: getattr(self.camera, k) for k in CAMERA_FIELDS},
+                    "radar": {k: getattr(self.radar, k) for k in self.radar_fields}}
+        for section, default in (("camera", CameraConfig()), ("radar", RadarConfig())):
+            for key, value in recorded[section].items():
+                asked = getattr(getattr(config, section), key)
+                if asked != getattr(default, key) and asked != value:
+                    log.warning("%s: the recording's %s.%s = %s replaces the configuration's %s",
+                                self.root, section, key, value, asked)
+        camera = dataclasses.replace(config.camera, **recorded["camera"])
+        radar = dataclasses.replace(config.radar, **recorded["radar"])
+        return dataclasses.replace(config, camera=camera, radar=radar,
                                    base_from_camera=self.base_from_camera.tolist(),
                                    camera_from_radar=self.camera_from_radar.tolist())
 
 
 # ---- reading ---------------------------------------------------------------------------------------
-def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.ndarray]:
+def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.ndarray, tuple[str, ...]]:
+    """Camera, radar (fields it lacks at their defaults), the two extrinsics, and the radar fields it gives."""
     if not path.is_file():
         raise SessionError("missing: a session folder holds session.json and frames.csv", path=str(path))
     if path.stat().st_size > MAX_JSON_BYTES:
@@ -178,7 +191,8 @@ def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.
         raise SessionError(f"unsupported version {data.get('version')!r}; this glassnav reads version {VERSION}",
                            path=str(path), field="version")
     camera = CameraConfig(**_section(data, "camera", CAMERA_FIELDS, CAMERA_FIELDS, path))
-    radar = RadarConfig(**_section(data, "radar", RADAR_FIELDS, RADAR_REQUIRED, path))
+    radar_section = _section(data, "radar", RADAR_FIELDS, RADAR_REQUIRED, path)
+    radar = RadarConfig(**radar_section)
     for section, obj in (("camera", camera), ("radar", radar)):
         try:
             obj.validate()
@@ -204,7 +218,7 @@ def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.
     known = {"format", "version", "camera", "radar", "base_from_camera", "camera_from_radar"}
     if extra := sorted(set(data) - known):
         log.warning("%s: ignoring unknown field(s) %s", path, extra)
-    return camera, radar, extrinsics[0], extrinsics[1]
+    return camera, radar, extrinsics[0], extrinsics[1], tuple(radar_section)
 
 
 def _section(data: dict, name: str, fields: tuple, required: tuple, path: Path) -> dict:
@@ -394,11 +408,17 @@ def _read_npy(path: Path, rec: FrameRecord) -> np.ndarray:
 
 # ---- writing ---------------------------------------------------------------------------------------
 class SessionWriter:
-    """Writes a session folder frame by frame; each frame is on disk before ``add`` returns."""
+    """Writes a session folder frame by frame; each frame is on disk before ``add`` returns. A folder
+    that already holds a session (session.json or frames.csv) is refused: nothing recorded is overwritten."""
 
     def __init__(self, root: str | os.PathLike, camera: CameraConfig, radar: RadarConfig,
                  base_from_camera: np.ndarray, camera_from_radar: np.ndarray):
         self.root = Path(root)
+        held = [n for n in ("session.json", "frames.csv") if (self.root / n).exists()]
+        if held:
+            raise SessionError(f"already holds a session ({', '.join(held)}); choose an empty or new folder",
+                               path=str(self.root))
+        self.camera = camera
         for sub in ("rgb", "depth", "radar"):
             (self.root / sub).mkdir(parents=True, exist_ok=True)
         header = {"format": FORMAT, "version": VERSION,
@@ -414,11 +434,13 @@ class SessionWriter:
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, radar: np.ndarray, world_from_base: np.ndarray | None = None,
             stamp_ns: int | None = None, gt_glass: np.ndarray | None = None) -> None:
-        """rgb uint8 (H, W, 3) RGB; depth uint16 sensor units; radar amplitude or complex IQ."""
+        """rgb uint8 (H, W, 3) RGB; depth uint16 in ``camera.depth_scale_m`` units, or float metres
+        (stored rounded to those units; 0, NaN, inf and negative as no depth); radar amplitude or complex IQ."""
         i = self.count
         name = f"{i:06d}"
+        depth_units = _depth_units(depth, self.camera.depth_scale_m)
         _write_png(self.root / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        _write_png(self.root / "depth" / f"{name}.png", np.asarray(depth, np.uint16))
+        _write_png(self.root / "depth" / f"{name}.png", depth_units)
         np.save(self.root / "radar" / f"{name}.npy", np.asarray(radar))
         if gt_glass is not None:
             (self.root / "gt" / "glass").mkdir(parents=True, exist_ok=True)
@@ -443,6 +465,19 @@ class SessionWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _depth_units(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
+    """uint16 depth in sensor units from uint16 units or float metres; anything else is an InputError."""
+    depth = np.asarray(depth)
+    if depth.dtype == np.uint16:
+        return depth
+    if depth.dtype.kind != "f":
+        raise InputError(f"depth: expected uint16 sensor units or float metres, got {depth.dtype}")
+    units = np.rint(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0) / depth_scale_m)
+    if units.size and units.max() > np.iinfo(np.uint16).max:
+        raise InputError(f"depth: {units.max() * depth_scale_m:.2f} m does not fit 16 bits of {depth_scale_m} m units")
+    return np.clip(units, 0, None).astype(np.uint16)
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:

@@ -38,15 +38,7 @@ def load_state(costmap, path) -> dict:
     """Restore ``costmap`` from ``path``; returns the ``extra`` saved with it. Raises CheckpointError
     (the costmap unchanged) when the file is unreadable or was made with another configuration."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-        meta = json.loads(arrays.pop("meta").tobytes().decode())
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: not a readable glassnav checkpoint ({exc})") from None
-    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise CheckpointError(f"{path}: expected {FORMAT} version {VERSION}, got {meta.get('format')!r} "
-                              f"version {meta.get('version')!r}")
+    arrays, meta = _read(path)
     differ = _differences(meta["config"], costmap.config_dict())
     if differ:
         raise CheckpointError(f"{path}: made with another configuration; differs in {', '.join(differ[:8])}")
@@ -73,6 +65,27 @@ def load_state(costmap, path) -> dict:
         setattr(costmap, name, part)
     costmap.frames, costmap._world_from_base = frames, world_from_base
     return meta["extra"]
+
+
+def read_extra(path) -> dict:
+    """The ``extra`` saved in the checkpoint at ``path``, restoring nothing (CheckpointError if unreadable)."""
+    return _read(Path(path))[1]["extra"]
+
+
+def _read(path: Path) -> tuple[dict, dict]:
+    """(arrays, meta) of a checkpoint file, its format and metadata checked."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+        meta = json.loads(arrays.pop("meta").tobytes().decode())
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: not a readable glassnav checkpoint ({exc})") from None
+    if not isinstance(meta, dict) or any(k not in meta for k in ("config", "frames", "extra")):
+        raise CheckpointError(f"{path}: not a glassnav checkpoint (its metadata lacks config, frames or extra)")
+    if meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        raise CheckpointError(f"{path}: expected {FORMAT} version {VERSION}, got {meta.get('format')!r} "
+                              f"version {meta.get('version')!r}")
+    return arrays, meta
 
 
 def _empty_like(part):

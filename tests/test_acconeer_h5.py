@@ -374,6 +374,8 @@ def _rewrite(path: Path, name: str, value=None) -> None:
 @pytest.mark.parametrize("name, value, message", [
     ("sessions/session_0/group_0/entry_0/result/tick", None, "missing; expected one value per frame"),
     ("sessions/session_0/group_0/entry_0/result/data_saturated", np.zeros(2, bool), r"expected one value per frame, shape \(3,\)"),
+    ("sessions/session_0/group_0/entry_0/result/temperature", np.array([31.0, np.nan, 31.0]),
+     r"expected a finite temperature for every frame, got nan at frame 1 \(1 frame"),
     ("sessions/session_0/group_0/entry_0/result/frame", np.zeros((3, 200)), "expected complex samples"),
     ("sessions/session_0/group_0/entry_0/result/frame", np.zeros((3, 2, 200), INT16_COMPLEX), r"3 sweeps \(sweeps_per_frame\)"),
     ("sessions/session_0/group_0/entry_0/sensor_id", np.int64(4), "expected the config of sensor 4"),
@@ -434,6 +436,21 @@ def test_cli_text_one_line_per_frame(capsys):
     assert lines[0].split()[:4] == ["0", "0.000", "s", "ok"] and lines[-1].split()[:2] == ["112", "2.240"]
     assert float(lines[0].split()[4]) == pytest.approx(0.2178, abs=0.003)  # the strongest peak, m
     assert "113 frames" in err and "peaks from 0.160 m" in err
+
+
+def test_cli_output_piped_into_head_is_no_error(tmp_path):
+    """`glassnav radar FILE | head -1`: the reader closes the pipe early; no traceback, exit 0."""
+    import subprocess
+    import sys
+
+    path = write_recording(tmp_path / "long.h5", paper_frames(2000))
+    cmd = [sys.executable, "-c", "import sys; from glassnav.cli import main; sys.exit(main())", "radar", str(path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    first = proc.stdout.readline()
+    proc.stdout.close()  # as head does after its line
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0 and first.split()[0] == b"0"
+    assert "Traceback" not in err and "BrokenPipe" not in err
 
 
 def test_cli_json_lines(capsys):

@@ -3,6 +3,7 @@
 import json
 import os
 import signal
+import shutil
 import subprocess
 import sys
 import time
@@ -108,6 +109,20 @@ def test_a_checkpoint_of_another_configuration_is_refused(session_dir, tmp_path)
         costmap.load_state(tmp_path / "junk.npz")
     with pytest.raises(CheckpointError, match="no checkpoint to resume from"):
         replay(session_dir, tmp_path / "none", config=CONFIG, progress=False, resume=True)
+    (tmp_path / "bare").mkdir()
+    costmap.save_state(tmp_path / "bare" / "checkpoint.npz")  # a costmap's own state: no replay progress
+    with pytest.raises(CheckpointError, match="holds no replay progress"):
+        replay(session_dir, tmp_path / "bare", config=CONFIG, progress=False, resume=True)
+
+
+def test_a_checkpoint_of_another_recording_is_refused(session_dir, tmp_path):
+    other = tmp_path / "other"
+    shutil.copytree(session_dir, other)  # the same rig and configuration, another recording
+    replay(other, tmp_path / "out", config=CONFIG, progress=False, checkpoint_every=4)
+    with pytest.raises(CheckpointError, match=r"made from another recording \(session .*other, 25 frames\)"):
+        replay(session_dir, tmp_path / "out", config=CONFIG, progress=False, resume=True)
+    resumed = replay(other, tmp_path / "out", config=CONFIG, progress=False, resume=True)
+    assert resumed.resumed_from == 24 and resumed.integrated == 25
 
 
 WRITER = r"""

@@ -92,6 +92,26 @@ def test_malformed_session_is_one_clear_error(tmp_path, capsys):
     assert "session.json" in err and "version" in err and "Traceback" not in err
 
 
+def test_a_replay_with_no_frame_integrated_still_reports(pane_session, tmp_path, capsys):
+    copy = tmp_path / "s"
+    shutil.copytree(pane_session, copy)
+    for npy in (copy / "radar").glob("*.npy"):
+        np.save(npy, np.zeros_like(np.load(npy)))  # every frame rejected: an all-zero radar frame
+    assert main(["-q", "replay", str(copy), "--out", str(tmp_path / "o"), "--model", "none"]) == 0
+    out = capsys.readouterr().out
+    assert "0/25 frames integrated, 25 skipped" in out and "no frame timed" in out
+
+
+def test_output_paths_that_cannot_be_written_are_clear_errors(pane_session, tmp_path, capsys):
+    (tmp_path / "afile").write_text("")
+    assert main(["-q", "replay", str(pane_session), "--out", str(tmp_path / "afile" / "maps"), "--model", "none"]) == 2
+    assert "cannot create the output folder" in capsys.readouterr().err
+    assert main(["-q", "replay", str(pane_session), "--out", str(tmp_path / "o"), "--model", "none",
+                 "--rrd", str(tmp_path / "nowhere" / "x.rrd")]) == 2
+    err = capsys.readouterr().err
+    assert "--rrd" in err and "no folder" in err and "Traceback" not in err
+
+
 @pytest.mark.skipif(resolve_model_path("default") is None, reason="no shipped model in models/")
 def test_replay_with_the_shipped_model_keeps_the_pane(pane_session, tmp_path):
     assert main(["-q", "replay", str(pane_session), "--out", str(tmp_path / "model"), "--model", "default"]) == 0
@@ -117,3 +137,14 @@ def test_replay_saves_a_rerun_recording(pane_session, tmp_path):
         assert frames_of[entity] == indices[::5], entity
     summary = json.loads((out / "summary.json").read_text())
     assert summary["voxels"]["glass"] > 0 and (out / "voxels.ply").is_file() and (out / "map.yaml").is_file()
+
+
+def test_the_demo_runs_again_into_its_own_folder(tmp_path, capsys):
+    for _ in range(2):  # the second run replaces the session the first one simulated
+        assert main(["-q", "demo", "--out", str(tmp_path / "demo"), "--frames", "4"]) == 0
+    assert "glassnav" in capsys.readouterr().out and len(list((tmp_path / "demo" / "session" / "rgb").glob("*.png"))) == 4
+    recorded = tmp_path / "recorded"
+    shutil.copytree(tmp_path / "demo" / "session", recorded / "session")
+    shutil.rmtree(recorded / "session" / "gt")  # a recording: no ground truth, so never replaced
+    assert main(["-q", "demo", "--out", str(recorded), "--frames", "4"]) == 2
+    assert "already holds a session" in capsys.readouterr().err

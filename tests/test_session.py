@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from glassnav.config import CameraConfig, RadarConfig
-from glassnav.errors import SessionError
+from glassnav.errors import InputError, SessionError
 from glassnav.geometry import from_xy_yaw
 from glassnav.session import Session, SessionWriter
 
@@ -48,6 +48,28 @@ def test_rgb_is_stored_in_rgb_order(tmp_path):
     assert Session.open(tmp_path)[0].rgb[0, 0].tolist() == [200, 0, 0]
 
 
+def test_writer_never_overwrites_a_session(tmp_path):
+    _write(tmp_path / "s", n=2)
+    before = (tmp_path / "s" / "frames.csv").read_bytes()
+    with pytest.raises(SessionError, match="already holds a session"):
+        SessionWriter(tmp_path / "s", CameraConfig(), RadarConfig(), np.eye(4), np.eye(4))
+    assert (tmp_path / "s" / "frames.csv").read_bytes() == before and len(Session.open(tmp_path / "s")) == 2
+
+
+def test_writer_stores_float_metres_in_sensor_units(tmp_path):
+    camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)  # depth_scale_m 0.001
+    depth_m = np.array([[2.7, 0.0, np.nan, np.inf], [-1.0, 0.0004, 0.0006, 65.5]], np.float32)
+    with SessionWriter(tmp_path / "s", camera, RadarConfig(), np.eye(4), np.eye(4)) as w:
+        w.add(np.zeros((2, 4, 3), np.uint8), depth_m, np.ones(200))
+        with pytest.raises(InputError, match="depth: 70.00 m does not fit"):
+            w.add(np.zeros((2, 4, 3), np.uint8), np.full((2, 4), 70.0), np.ones(200))
+        with pytest.raises(InputError, match="depth: expected uint16 sensor units or float metres, got int32"):
+            w.add(np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4), np.int32), np.ones(200))
+    session = Session.open(tmp_path / "s")
+    assert len(session) == 1  # the rejected frames left nothing behind
+    assert session[0].depth.tolist() == [[2700, 0, 0, 0], [0, 0, 1, 65500]]
+
+
 def _edit_header(root, **changes):
     path = root / "session.json"
     data = json.loads(path.read_text())
@@ -57,6 +79,20 @@ def _edit_header(root, **changes):
         else:
             data[key] = value
     path.write_text(json.dumps(data))
+
+
+def test_radar_fields_a_session_leaves_out_come_from_the_config(tmp_path, caplog):
+    from glassnav.config import GlassnavConfig
+
+    _write(tmp_path, n=1)
+    data = json.loads((tmp_path / "session.json").read_text())
+    data["radar"] = {k: data["radar"][k] for k in ("start_point", "num_points", "step_length", "base_step_length_m")}
+    _edit_header(tmp_path, radar=data["radar"])
+    asked = GlassnavConfig.from_dict({"radar": {"beamwidth_deg": 25.0, "profile": 2}, "camera": {"fx": 99.0}})
+    used = Session.open(tmp_path).apply_to(asked)
+    assert (used.radar.beamwidth_deg, used.radar.profile, used.radar.num_points) == (25.0, 2, 200)
+    assert used.camera.fx == 40.0  # the recording's intrinsics win, and say so
+    assert "the recording's camera.fx = 40.0 replaces the configuration's 99.0" in caplog.text
 
 
 @pytest.mark.parametrize("changes, needle", [

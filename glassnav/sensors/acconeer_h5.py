@@ -349,6 +349,10 @@ def _read_entry(f: _Reader, session: int, group: int, entry: int) -> RadarRecord
     subsweeps = _subsweeps(f, sensor, metadata, f"{entry_name}/metadata", ds.shape[2])
     kinds = {"tick": "iu", "temperature": "iuf"}
     columns = {c: f.column(f"{entry_name}/result/{c}", kinds.get(c, "biu"), ds.shape[0]) for c in _RESULT_COLUMNS}
+    bad = np.flatnonzero(~np.isfinite(columns["temperature"].astype(np.float64)))
+    if len(bad):
+        raise f.error(f"expected a finite temperature for every frame, got {columns['temperature'][bad[0]]} at "
+                      f"frame {bad[0]} ({len(bad)} frame(s))", f"{entry_name}/result/temperature")
     columns["tick"] = _unwrap_ticks(columns["tick"])
     return RadarRecording(f.path, f.h5, (session, group, entry), (session_name, entry_name), session_config,
                           metadata, server_info, sensor_id, int(ds.shape[1]), subsweeps, columns)
