@@ -210,6 +210,8 @@ class GlassPointsConfig:
     def validate(self) -> None:
         _positive(self, "pixel_stride", "min_frame_points", "plane_inlier_m", "plane_consistency_m",
                   "see_through_margin_m", "framed_max_range_m")
+        if self.ring_px < 0:
+            raise ConfigError(f"glass_points.ring_px must be >= 0, got {self.ring_px}")
         if not 0.0 <= self.min_see_through_share <= 1.0:
             raise ConfigError(f"glass_points.min_see_through_share must be in [0, 1], got {self.min_see_through_share}")
 
@@ -247,11 +249,22 @@ class GridConfig:
 
     def validate(self) -> None:
         _positive(self, "resolution_m", "tile_cells", "hit", "clamp_max", "raytrace_max_range_m",
-                  "depth_stride", "glass_hit", "glass_release", "max_map_cells")
+                  "obstacle_max_range_m", "depth_stride", "glass_hit", "glass_threshold", "glass_release",
+                  "max_map_cells")
         if not (self.miss < 0 and self.clamp_min < 0):
             raise ConfigError("grid.miss and grid.clamp_min must be negative")
         if not 0.0 < self.free_thresh < 0.5 < self.occupied_thresh < 1.0:
             raise ConfigError("grid thresholds must satisfy 0 < free_thresh < 0.5 < occupied_thresh < 1")
+        # A clamp inside a threshold would keep every cell from ever reaching it: no free or no occupied cells.
+        if not self.clamp_min < self.free_logodds:
+            raise ConfigError(f"grid.clamp_min ({self.clamp_min}) must be below free_thresh's log-odds "
+                              f"({self.free_logodds:.3f}), or no cell is ever free")
+        if not self.clamp_max > self.occupied_logodds:
+            raise ConfigError(f"grid.clamp_max ({self.clamp_max}) must be above occupied_thresh's log-odds "
+                              f"({self.occupied_logodds:.3f}), or no cell is ever occupied")
+        if not self.glass_clamp_max > self.glass_threshold:
+            raise ConfigError(f"grid.glass_clamp_max ({self.glass_clamp_max}) must be above grid.glass_threshold "
+                              f"({self.glass_threshold}), or no glass is ever held")
         if self.min_height_m >= self.max_height_m:
             raise ConfigError("grid.min_height_m must be below grid.max_height_m")
         if not 0.0 < self.guessed_glass_weight <= 1.0:
@@ -308,6 +321,20 @@ class TrackerConfig:
     radar_edge_margin_m: float = 0.05  # the foot must lie this far inside the pane's extent
     release_margin_m: float = 0.10  # a reflector within this of the pane's range counts as the pane
     release_frames: int = 3  # K frames of the radar seeing past a pane release it (door opened)
+
+    def validate(self) -> None:
+        _positive(self, "ransac_threshold_m", "ransac_iterations", "max_planes", "min_inliers", "min_sigma_m",
+                  "covariance_scale", "min_offset_sigma_m", "gate_chi2", "confirm_hits", "delete_misses",
+                  "tentative_misses", "tentative_max_age_frames", "radar_beamwidth_deg", "radar_sigma_m",
+                  "radar_gate_m", "release_frames")
+        for name in ("process_sigma_theta_rad", "process_sigma_d_m", "max_extent_gap_m", "radar_edge_margin_m",
+                     "release_margin_m"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"tracker.{name} must be >= 0, got {getattr(self, name)!r}")
+        if not 0.0 <= self.max_tilt_deg < 90.0:
+            raise ConfigError(f"tracker.max_tilt_deg must be in [0, 90), got {self.max_tilt_deg}")
+        if not 0.0 < self.visible_fraction <= 1.0:
+            raise ConfigError(f"tracker.visible_fraction must be in (0, 1], got {self.visible_fraction}")
 
 
 @dataclass
@@ -403,6 +430,11 @@ class GlassnavConfig:
             raise ConfigError(f"maps must be one of {', '.join(MAPS)}, got {self.maps!r}")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
+            if dataclasses.is_dataclass(value):
+                for g in dataclasses.fields(value):  # the config is written beside every result, as JSON
+                    v = getattr(value, g.name)
+                    if isinstance(v, float) and not math.isfinite(v):
+                        raise ConfigError(f"{f.name}.{g.name} must be a finite number, got {v!r}")
             if hasattr(value, "validate"):
                 value.validate()
         from glassnav.geometry import check_rigid

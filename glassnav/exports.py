@@ -27,7 +27,7 @@ from typing import IO, Callable
 import numpy as np
 
 from glassnav.config import CostmapConfig
-from glassnav.costmap import costmap_from_grid
+from glassnav.costmap import costmap_from_grid, costmap_to_occupancy_values
 from glassnav.errors import InputError, MapFileError
 from glassnav.gridmap import GridMap
 from glassnav.pnm import MAX_QUANTUM, encode_pgm, load_image
@@ -107,21 +107,24 @@ def write_keepout_mask(grid: GridMap, yaml_path, image_name: str | None = None,
 
 
 def write_costmap(grid: GridMap, config: CostmapConfig, path, image_name: str | None = None) -> Path:
-    """Write :func:`costmap_from_grid` as an 8-bit PGM of raw cost values (0..254, 255 unknown;
-    row 0 top) plus a nav2 ``mode: raw`` YAML at ``path`` with the grid's georeferencing.
+    """Write :func:`costmap_from_grid` for nav2's map_server: an 8-bit PGM of the OccupancyGrid values
+    nav2's costmap publisher gives those costs (0 free, 1..98 inflated, 99 inscribed, 100 lethal;
+    unknown as 255) plus a ``mode: raw`` YAML at ``path`` with the grid's georeferencing.
 
-    Read the costs back with :func:`read_costmap`. Image tools show it as is. Note that map_server
-    in raw mode keeps only values 0..100 and turns 101..255 into -1, so serving this file with
-    map_server does not reproduce the costmap. The inflation parameters are YAML comments.
+    map_server in raw mode serves 0..100 as they are and 255 as unknown (-1), so the map topic carries
+    what a costmap topic would; a static layer with ``trinary_costmap: false`` turns them back into
+    costs (value / 100 * 254). The exact costs: :func:`costmap_from_grid` of ``map.npz``. The
+    inflation parameters are YAML comments.
     """
-    cost = costmap_from_grid(grid, config)
-    comments = ["glassnav costmap: pixels are nav2 costmap_2d costs (254 lethal, 253 inscribed, "
-                "255 unknown)",
+    values = costmap_to_occupancy_values(costmap_from_grid(grid, config))
+    pixels = np.where(values < 0, 255, values).astype(np.uint8)
+    comments = ["glassnav costmap: pixels are nav2 OccupancyGrid cost values (100 lethal, 99 inscribed, "
+                "255 unknown); serve with map_server, read as costs with trinary_costmap: false",
                 f"inscribed_radius_m: {_yaml_float(config.inscribed_radius_m)}, inflation_radius_m: "
                 f"{_yaml_float(config.inflation_radius_m)}, cost_scaling_factor: "
                 f"{_yaml_float(config.cost_scaling_factor)}, inflate_unknown: "
                 f"{str(bool(config.inflate_unknown)).lower()}"]
-    return _write_map_files(grid, path, image_name, cost, "raw", comments)
+    return _write_map_files(grid, path, image_name, pixels, "raw", comments)
 
 
 def _write_map_files(grid: GridMap, yaml_path, image_name: str | None, pixels: np.ndarray,
@@ -188,18 +191,6 @@ def read_nav2_map(yaml_path) -> Nav2Map:
     return Nav2Map(occupancy=occupancy, resolution_m=meta["resolution"],
                    origin_xy_m=(meta["origin"][0], meta["origin"][1]), yaw=meta["origin"][2],
                    image_path=meta["image_path"], mode=mode)
-
-
-def read_costmap(yaml_path) -> np.ndarray:
-    """(H, W) uint8 costs written by :func:`write_costmap`, row 0 at the lowest y.
-
-    Georeferencing: ``read_nav2_map(yaml_path).origin_xy_m`` / ``.resolution_m``.
-    """
-    meta = _read_map_yaml(Path(yaml_path).expanduser())
-    image = load_image(meta["image_path"])
-    if image.gray8 is None:
-        raise MapFileError(f"{meta['image_path']}: a costmap image must be 8-bit greyscale")
-    return np.ascontiguousarray(image.gray8[::-1])
 
 
 def _read_map_yaml(path: Path) -> dict:
@@ -362,7 +353,7 @@ def write_all(grid: GridMap, costmap_config: CostmapConfig, out_dir, stem: str =
     """Write every export into ``out_dir`` (created if needed) and return the paths by kind.
 
     ``{stem}.yaml`` + ``{stem}.pgm`` (nav2 map), ``glass_mask.yaml`` + ``.pgm`` (keepout mask),
-    ``costmap.yaml`` + ``.pgm`` (raw costs), ``{stem}.npz`` (lossless grid + ``config_dict``).
+    ``costmap.yaml`` + ``.pgm`` (the costs as nav2 OccupancyGrid values, for map_server), ``{stem}.npz`` (lossless grid + ``config_dict``).
     Keys: map_yaml, map_image, keepout_yaml, keepout_image, costmap_yaml, costmap_image, npz.
     """
     if not isinstance(stem, str) or not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*", stem) \

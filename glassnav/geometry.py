@@ -124,7 +124,7 @@ def depth_points_world(depth_m: np.ndarray, camera, world_from_camera: np.ndarra
     """Every ``stride``-th depth pixel (rows and columns) within the camera's valid range as a world
     point, (N, 3) float64 metres. depth_m: (H, W) metres along camera z; camera: a CameraConfig."""
     z = np.asarray(depth_m)[::stride, ::stride]
-    v, u = np.nonzero((z >= camera.min_depth_m) & (z <= camera.max_depth_m))
+    v, u = np.nonzero((z > 0) & (z >= camera.min_depth_m) & (z <= camera.max_depth_m))  # 0 = no depth
     zz = z[v, u].astype(np.float64)
     points = np.column_stack([(u * stride - camera.cx) / camera.fx * zz, (v * stride - camera.cy) / camera.fy * zz, zz])
     return transform_points(np.asarray(world_from_camera, np.float64), points)

@@ -43,9 +43,9 @@ def depth_to_metres(depth: object, camera: CameraConfig) -> tuple[np.ndarray, in
     if depth.ndim != 2:
         raise InputError(f"depth: expected shape (H, W), got {depth.shape}")
     _check_size(depth.shape, camera, "depth")
-    if depth.dtype == np.uint16:
+    if depth.dtype.kind == "u" and depth.dtype.itemsize == 2:  # either byte order (ROS is_bigendian)
         return depth.astype(np.float32) * np.float32(camera.depth_scale_m), 0
-    if depth.dtype not in (np.float32, np.float64):
+    if not (depth.dtype.kind == "f" and depth.dtype.itemsize in (4, 8)):
         raise InputError(f"depth: expected uint16 sensor units or float32/float64 metres, got dtype {depth.dtype}")
     with np.errstate(over="ignore"):  # > 3.4e38 m becomes inf: no return, counted below
         metres = depth.astype(np.float32)

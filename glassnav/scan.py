@@ -37,7 +37,7 @@ class ScanExtractor:
         """``depth_m``: (H, W) float32 metres along camera z, 0 = no depth."""
         cfg, s = self.config, self.config.depth_stride
         z = np.ascontiguousarray(depth_m[::s, ::s], dtype=np.float32)
-        valid = (z >= self.camera.min_depth_m) & (z <= self.camera.max_depth_m)
+        valid = (z > 0) & (z >= self.camera.min_depth_m) & (z <= self.camera.max_depth_m)  # 0 = no depth, whatever the minimum
         r = world_from_camera[:3, :3].astype(np.float32)
         origin = world_from_camera[:3, 3]
         # Point minus sensor origin, world frame, per component: z * (R @ (a, b, 1)).

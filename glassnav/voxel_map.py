@@ -263,6 +263,8 @@ class VoxelMap:
         import open3d as o3d
 
         centres, is_glass = self.occupied()
+        if not len(centres):  # open3d writes no PLY of no points; an empty map is still a valid file
+            return _atomic(Path(path), lambda tmp: tmp.write_text(_EMPTY_PLY))
         n, cfg = self.block_count, self.config
         occ = (self._log_odds[:n] > cfg.occupied_logodds) | (self._glass[:n] > cfg.glass_threshold)
         cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(centres))
@@ -387,6 +389,11 @@ def _grow(a: np.ndarray, capacity: int) -> np.ndarray:
     out = np.zeros((capacity,) + a.shape[1:], a.dtype)
     out[: len(a)] = a
     return out
+
+
+_EMPTY_PLY = ("ply\nformat ascii 1.0\nelement vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar glass\n"
+              "property float log_odds\nend_header\n")
 
 
 def _colours(is_glass: np.ndarray) -> np.ndarray:

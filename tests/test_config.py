@@ -39,6 +39,26 @@ def test_bad_config_names_the_field(data, needle):
         GlassnavConfig.from_dict(data)
 
 
+@pytest.mark.parametrize("section, field, value, needle", [
+    ("grid", "clamp_min", -1.0, "no cell is ever free"),
+    ("grid", "clamp_max", 0.5, "no cell is ever occupied"),
+    ("grid", "glass_clamp_max", 0.4, "no glass is ever held"),
+    ("grid", "obstacle_max_range_m", -1.0, "grid.obstacle_max_range_m must be positive"),
+    ("glass_points", "ring_px", -5, "glass_points.ring_px must be >= 0"),
+    ("tracker", "ransac_threshold_m", -0.06, "tracker.ransac_threshold_m must be positive"),
+    ("tracker", "visible_fraction", 0.0, "tracker.visible_fraction must be in"),
+    ("tracker", "release_margin_m", -0.1, "tracker.release_margin_m must be >= 0"),
+    ("grid", "max_height_m", float("inf"), "grid.max_height_m must be a finite number"),
+    ("camera", "max_depth_m", float("nan"), "camera.max_depth_m must be a finite number"),
+])
+def test_values_that_would_silently_break_the_map_are_refused(section, field, value, needle):
+    """Each passed validation before and then disabled part of the map, or failed only at export."""
+    config = GlassnavConfig()
+    setattr(getattr(config, section), field, value)
+    with pytest.raises(ConfigError, match=needle):
+        config.validate()
+
+
 def test_grid_thresholds_in_log_odds():
     grid = GlassnavConfig().grid
     assert grid.occupied_logodds == pytest.approx(np.log(0.65 / 0.35))

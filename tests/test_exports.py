@@ -11,6 +11,7 @@ import yaml
 
 from glassnav import exports as ex
 from glassnav.config import CostmapConfig
+from glassnav.costmap import costmap_to_occupancy_values
 from glassnav.errors import InputError, MapFileError
 from glassnav.gridmap import GridMap
 
@@ -233,7 +234,7 @@ def test_keepout_mask_with_free_background(tmp_path):
         ex.write_keepout_mask(grid, tmp_path / "k.yaml", background="grey")
 
 
-def test_costmap_files_hold_raw_costs(tmp_path):
+def test_costmap_files_serve_as_nav2_publishes_the_costs(tmp_path):
     grid = make_grid()
     config = CostmapConfig(inscribed_radius_m=0.05, inflation_radius_m=0.15)
     from glassnav.costmap import costmap_from_grid
@@ -243,14 +244,15 @@ def test_costmap_files_hold_raw_costs(tmp_path):
     assert cost[0, 0] == 253 and cost[0, 3] == 152  # 1 and 2 cells from the obstacle
     assert cost[1, 3] == 255 and cost[2, 0] == 255  # unknown, inflated cost below 253
     ex.write_costmap(grid, config, tmp_path / "costmap.yaml")
-    _, _, image = parse_p5((tmp_path / "costmap.pgm").read_bytes())
-    assert np.array_equal(image, cost[::-1])
-    assert np.array_equal(ex.read_costmap(tmp_path / "costmap.yaml"), cost)
     doc = yaml.safe_load((tmp_path / "costmap.yaml").read_text())
     assert doc["mode"] == "raw" and doc["origin"] == [-1.0, 2.0, 0.0] and doc["resolution"] == 0.05
-    # what map_server makes of it: raw values 0..100 kept, 101..255 unknown
+    # what map_server serves: lethal 100, inscribed 99, 152 -> 1 + 97 * 151 // 251 = 59, unknown -1
     served = ex.read_nav2_map(tmp_path / "costmap.yaml").occupancy
-    assert np.array_equal(served, np.where(cost <= 100, cost, -1).astype(np.int8))
+    assert served[0, 1] == served[3, 2] == 100 and served[0, 0] == 99 and served[0, 3] == 59
+    assert served[1, 3] == served[2, 0] == -1
+    assert np.array_equal(served, costmap_to_occupancy_values(cost))
+    _, _, image = parse_p5((tmp_path / "costmap.pgm").read_bytes())
+    assert image.max() == 255 and set(np.unique(image)) <= set(range(101)) | {255}
 
 
 # --- npz ----------------------------------------------------------------------------------------

@@ -92,6 +92,9 @@ def test_uint16_and_float_depth_agree(setup):
     a.update(rgb, depth, iq, pose)
     b.update(rgb, depth.astype(np.float32) * np.float32(config.camera.depth_scale_m), iq, pose)
     assert _same(_snapshot(a), _snapshot(b))
+    c = GlassCostmap(config)  # a ROS image with is_bigendian = 1: the same numbers, the other byte order
+    c.update(rgb, depth.astype(">u2"), iq, pose)
+    assert _same(_snapshot(a), _snapshot(c))
 
 
 def test_nan_depth_reads_as_no_depth_and_is_counted(setup):

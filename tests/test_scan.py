@@ -49,6 +49,17 @@ def test_no_valid_depth_gives_no_rays():
     assert len(scan.end_xy_m) == 0 and scan.valid_fraction == 0.0
 
 
+def test_no_depth_pixels_are_skipped_even_with_no_minimum_range():
+    camera = CameraConfig(min_depth_m=0.0)
+    depth = np.full((camera.height, camera.width), 3.0, np.float32)
+    depth[::7] = 0.0  # dropout rows: "no depth", not an obstacle at 0 m
+    scan = ScanExtractor(camera, GridConfig()).extract(depth, BASE_FROM_CAMERA)
+    assert len(scan.end_xy_m) == camera.width // 2 and scan.hit.all()
+    assert scan.end_xy_m[:, 0] == pytest.approx(3.0 + BASE_FROM_CAMERA[0, 3], abs=1e-5)
+    empty = ScanExtractor(camera, GridConfig()).extract(np.zeros_like(depth), BASE_FROM_CAMERA)
+    assert len(empty.end_xy_m) == 0 and empty.valid_fraction == 0.0
+
+
 def test_obstacle_beyond_raytrace_range_clears_but_does_not_mark():
     cfg = GridConfig(raytrace_max_range_m=3.0, obstacle_max_range_m=2.5)
     scan = ScanExtractor(CAM, cfg).extract(_wall_depth(4.0), BASE_FROM_CAMERA)

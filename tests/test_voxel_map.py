@@ -121,6 +121,15 @@ def test_ply_export_reads_back(tmp_path):
     assert labels.sum() == 100
 
 
+def test_an_empty_map_exports_a_valid_ply(tmp_path):
+    import open3d as o3d
+
+    path = VoxelMap(VoxelConfig()).export_ply(tmp_path / "empty.ply")
+    cloud = o3d.t.io.read_point_cloud(str(path))
+    assert len(cloud.point.positions) == 0 and cloud.point.glass.shape == (0, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.ply"]
+
+
 def test_to_open3d_voxel_grid():
     m = VoxelMap(VoxelConfig())
     m.integrate(WALL, ORIGIN, PANE)
