@@ -10,6 +10,7 @@ Two backends run the same graph: PyTorch, and ONNX Runtime on a file from ``expo
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from dataclasses import dataclass
@@ -22,7 +23,10 @@ from glassnav.config import MASK_THRESHOLD
 from glassnav.errors import InputError, MissingExtraError, ModelError
 
 #: Where shipped weights live: the repository's models/ folder (or $GLASSNAV_MODELS).
+log = logging.getLogger("glassnav")
+
 DEFAULT_MODEL = "glassformer_b0_fast"
+WEIGHTS_KEY = "glassnav.weights_sha256"  # ONNX metadata: the digest of the weights file it was exported from
 
 
 def models_dir() -> Path:
@@ -83,14 +87,23 @@ class Segmenter:
         onnx_path = path.with_suffix(".onnx") if config.backend == "onnx" else None
         if onnx_path is not None and not onnx_path.is_file():
             raise ModelError(f"{onnx_path}: no ONNX graph; make it with `glassnav export-onnx {path}`")
-        return cls(model, card, config, onnx_path)
+        segmenter = cls(model, card, config, onnx_path)
+        if segmenter._session is not None:
+            _check_graph_matches(segmenter._session, onnx_path, path)
+        return segmenter
 
     def preprocess(self, rgb: np.ndarray, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """uint8 (H, W, 3) RGB and bool (H, W) -> float32 (1, 3, h, w) and (1, 1, h, w) network inputs."""
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise InputError(f"rgb: expected uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
-        if prior.shape != rgb.shape[:2]:
-            raise InputError(f"radar_prior: expected shape {rgb.shape[:2]}, got {prior.shape}")
+        """uint8 (H, W, 3) RGB and the (H, W) prior -> float32 (1, 3, h, w) and (1, 1, h, w) network
+        inputs. The prior is binary: bool, or nonzero integers (a 0/255 mask file), or floats >= 0.5."""
+        if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise InputError(f"rgb: expected a uint8 (H, W, 3) array, got {_describe(rgb)}")
+        if min(rgb.shape[:2]) < 1:
+            raise InputError(f"rgb: expected an image of at least 1 x 1 pixels, got {rgb.shape}")
+        if not isinstance(prior, np.ndarray) or prior.shape != rgb.shape[:2]:
+            raise InputError(f"radar_prior: expected a {rgb.shape[:2]} array, got {_describe(prior)}")
+        if prior.dtype.kind not in "biuf":
+            raise InputError(f"radar_prior: expected bool, integer or float values, got {prior.dtype}")
+        prior = prior >= 0.5 if prior.dtype.kind == "f" else prior != 0
         h, w = network_size(rgb.shape[0], rgb.shape[1], tuple(self.card["input_size"]))
         image = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
         if self.card.get("rgb_order", "rgb") == "bgr":
@@ -131,6 +144,12 @@ class Segmenter:
         return logits >= np.float32(math.log(t / (1.0 - t)))
 
 
+def _describe(value) -> str:
+    if isinstance(value, np.ndarray):
+        return f"{value.dtype} {value.shape}"
+    return type(value).__name__
+
+
 def _card_for(path: Path, model, load_card) -> dict:
     try:
         return load_card(path)
@@ -149,16 +168,46 @@ def _onnx_session(path: Path | None, threads: int):
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
-def export_graph(model, rgb, mask, out: Path) -> Path:
-    """The classic ONNX exporter (opset 17) with a dynamic image size, written atomically to ``out``."""
+def export_graph(model, rgb, mask, out: Path, metadata: dict[str, str] | None = None) -> Path:
+    """The classic ONNX exporter (opset 17) with a dynamic image size, written atomically to ``out``;
+    ``metadata`` goes into the graph's metadata_props."""
     import torch
 
     tmp = out.with_name(f".{out.name}.tmp")
     torch.onnx.export(model, (rgb, mask), str(tmp), input_names=["rgb", "radar_mask"], output_names=["logits"],
                       dynamic_axes={"rgb": {2: "h", 3: "w"}, "radar_mask": {2: "h", 3: "w"},
                                     "logits": {2: "h", 3: "w"}}, opset_version=17, dynamo=False)
+    if metadata:
+        import onnx
+
+        graph = onnx.load(str(tmp))
+        for key, value in metadata.items():
+            graph.metadata_props.add(key=key, value=value)
+        onnx.save(graph, str(tmp))
     os.replace(tmp, out)
     return out
+
+
+def weights_digest(path: Path) -> str:
+    """SHA-256 of a weights file: an ONNX graph exported from it carries it (WEIGHTS_KEY)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _check_graph_matches(session, onnx_path: Path, weights: Path) -> None:
+    """ModelError if the graph was exported from other weights than ``weights`` (retrained since)."""
+    recorded = session.get_modelmeta().custom_metadata_map.get(WEIGHTS_KEY)
+    if recorded is None:
+        log.warning("%s: records no weights digest, so it cannot be checked against %s; export it again "
+                    "with `glassnav export-onnx %s`", onnx_path, weights, weights)
+    elif recorded != weights_digest(weights):
+        raise ModelError(f"{onnx_path}: exported from other weights than {weights} (changed since); "
+                         f"run `glassnav export-onnx {weights}` again")
 
 
 def export_onnx(path: str | os.PathLike, out: str | os.PathLike | None = None, check: bool = True) -> tuple[Path, float]:
@@ -176,7 +225,7 @@ def export_onnx(path: str | os.PathLike, out: str | os.PathLike | None = None, c
     rng = np.random.default_rng(0)
     rgb = torch.from_numpy(rng.random((1, 3, h, w), dtype=np.float32))
     mask = torch.from_numpy((rng.random((1, 1, h, w)) > 0.5).astype(np.float32))
-    export_graph(model, rgb, mask, out)
+    export_graph(model, rgb, mask, out, {WEIGHTS_KEY: weights_digest(path)})
     diff = 0.0
     if check:
         session = _onnx_session(out, 2)

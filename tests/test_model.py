@@ -334,3 +334,11 @@ def test_onnx_export_matches_pytorch(tmp_path):
         expected = model(rgb, mask).numpy()
     assert got.shape == (1, 1, 96, 64)
     assert abs(got - expected).max() < 1e-4
+
+
+def test_inputs_too_small_for_stage_0_are_refused_by_name():
+    model = create_model("glassformer_b0").eval()
+    with pytest.raises(InputError, match=r"rgb: expected H and W of at least 29 pixels, got \(28, 64\)"):
+        model(torch.zeros(1, 3, 28, 64), torch.zeros(1, 1, 28, 64))
+    with torch.no_grad():
+        assert model(torch.zeros(1, 3, 29, 29), torch.zeros(1, 1, 29, 29)).shape == (1, 1, 29, 29)

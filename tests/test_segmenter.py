@@ -74,6 +74,40 @@ def test_onnx_matches_torch(model_file):
     assert np.abs(torch_seg.probabilities(rgb, prior) - onnx_seg.probabilities(rgb, prior)).max() < 1e-4
 
 
+def test_a_graph_exported_from_other_weights_is_refused(model_file, tmp_path):
+    import shutil
+
+    import torch
+
+    path = tmp_path / "m.safetensors"
+    shutil.copy(model_file, path)
+    shutil.copy(model_file.with_suffix(".json"), path.with_suffix(".json"))
+    export_onnx(path)
+    Segmenter.from_file(path, SegmenterConfig(backend="onnx"))  # the weights it was exported from: fine
+    torch.manual_seed(7)  # retrained since: the .onnx beside it is stale
+    save_model(create_model("glassformer_b0_fast"), path, {**create_model("glassformer_b0_fast").default_card,
+                                                           "input_size": [64, 96]})
+    with pytest.raises(ModelError, match="exported from other weights than .*m.safetensors"):
+        Segmenter.from_file(path, SegmenterConfig(backend="onnx"))
+
+
+def test_any_binary_prior_encoding_gives_the_same_mask(model_file):
+    seg = Segmenter.from_file(model_file)
+    rng = np.random.default_rng(2)
+    rgb = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    prior = np.zeros((64, 96), bool)
+    prior[10:50, 20:70] = True
+    want = seg.probabilities(rgb, prior)
+    for encoded in (prior.astype(np.uint8) * 255, prior.astype(np.float32) * 0.9, prior.astype(np.int64)):
+        assert np.array_equal(seg.probabilities(rgb, encoded), want)  # a mask file's 0/255, a soft 0.9
+    with pytest.raises(InputError, match="rgb: expected a uint8 \\(H, W, 3\\) array, got list"):
+        seg(rgb.tolist(), prior)
+    with pytest.raises(InputError, match="radar_prior: expected a \\(64, 96\\) array, got list"):
+        seg(rgb, prior.tolist())
+    with pytest.raises(InputError, match="rgb: expected an image of at least 1 x 1 pixels"):
+        seg(rgb[:0], prior[:0])
+
+
 def test_glass_costmap_loads_the_configured_model(model_file, small_camera):
     config = dataclasses.replace(GlassnavConfig(), camera=small_camera, model=ModelConfig(path=str(model_file)))
     costmap = GlassCostmap(config)

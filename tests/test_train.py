@@ -393,3 +393,23 @@ def test_glassformer_starts_from_rgb_only_weights_with_fresh_radar_attention(tmp
         init_weights(create_model("segformer_rgb_b0_fast"), tmp_path / "gf.safetensors")
     with pytest.raises(ModelError, match="shape mismatch"):  # another encoder is not a start
         init_weights(create_model("glassformer_b1"), tmp_path / "rgb.safetensors")
+
+
+@pytest.mark.parametrize("variant", ["glassformer_b0_fast", "segformer_rgb_b0_fast", "glassformer_b0"])
+def test_imagenet_encoder_files_start_any_variant(tmp_path, variant):
+    """`glassnav train --init mit_b0.pth`: the encoder from the file, the decoder (and RadarAttention) fresh."""
+    from glassnav.model import create_model
+    from glassnav.model.keys import hf4_to_nvlabs
+    from glassnav.model.train import init_weights
+
+    torch.manual_seed(1)
+    source = create_model("glassformer_b0").encoder.state_dict()
+    nvlabs = {**hf4_to_nvlabs(source), "head.weight": torch.randn(1000, 256), "head.bias": torch.randn(1000)}
+    torch.save(nvlabs, tmp_path / "mit_b0.pth")  # as NVlabs publishes ImageNet weights, classifier included
+    model = create_model(variant)
+    decoder_before = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("encoder.")}
+    fresh = init_weights(model, tmp_path / "mit_b0.pth")
+    assert fresh == (["fuse", "head", "mlps"] + (["radar_attn.2", "radar_attn.3"] if "glassformer" in variant else []))
+    state = model.state_dict()
+    assert all(torch.equal(state[f"encoder.{k}"], v) for k, v in source.items())
+    assert all(torch.equal(state[k], v) for k, v in decoder_before.items())

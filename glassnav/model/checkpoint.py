@@ -200,6 +200,14 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
     return model_from_state_dict(state, variant, source=path)
 
 
+def read_state_dict(path: str | os.PathLike) -> dict:
+    """The raw tensors of any weights file :func:`load_model` reads, in the file's own naming."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such model file")
+    return _read_safetensors(path) if path.suffix == ".safetensors" else _unwrap(_torch_load(path), path)
+
+
 def _torch_load(path: Path):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)

@@ -25,6 +25,9 @@ from glassnav.model.mit import MixTransformer
 
 #: Channels of the radar encoder inside RadarAttention.
 RADAR_CHANNELS = 64
+# Stage 0's patch embedding (kernel 7, stride 4, padding 3) must give at least the 8 x 8 tokens its
+# key/value reduction (sr 8 in every MiT variant) convolves: (H - 1) // 4 + 1 >= 8.
+MIN_INPUT_SIDE = 29
 
 
 class RadarAttention(nn.Module):
@@ -140,6 +143,8 @@ class _SegFormerBase(nn.Module):
             raise InputError(f"rgb: expected a (B, 3, H, W) tensor, got {_describe(rgb)}")
         if not rgb.is_floating_point():
             raise InputError(f"rgb: expected a float tensor (scaled as the model card says), got {rgb.dtype}")
+        if min(rgb.shape[2:]) < MIN_INPUT_SIDE:  # stage 0's key/value reduction needs 8 x 8 tokens
+            raise InputError(f"rgb: expected H and W of at least {MIN_INPUT_SIDE} pixels, got {tuple(rgb.shape[2:])}")
 
     @property
     def architecture(self) -> dict:

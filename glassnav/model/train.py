@@ -247,10 +247,19 @@ def init_weights(model: nn.Module, path: str | os.PathLike) -> list[str]:
     """Load the weights at ``path`` (any file ``load_model`` reads) into ``model``; returns the modules
     left at their fresh initialisation. A GlassFormer may start from an RGB-only SegFormer with the same encoder
     and decoder: RadarAttention, which that model lacks, stays fresh (its learnt scale gamma starts at
-    0.1, so the network starts close to the RGB-only one). Anything else must match key for key."""
+    0.1, so the network starts close to the RGB-only one). Encoder-only files (ImageNet MiT weights in
+    any naming load_model reads) fill the encoder of any variant, everything else fresh. Anything else
+    must match key for key."""
     from glassnav.model import load_model
-    from glassnav.model.checkpoint import load_state_dict_strict
+    from glassnav.model.checkpoint import load_state_dict_strict, read_state_dict
+    from glassnav.model.keys import detect_scheme, encoder_state_dict
 
+    raw = read_state_dict(path)
+    if detect_scheme(raw)[0] != "glassformer":
+        mit, scheme, _ = encoder_state_dict(raw)
+        load_state_dict_strict(model.encoder, mit, f"{path} ({scheme} encoder)", key_prefix="encoder.")
+        return sorted({k.split(".")[0] if not k.startswith("radar_attn.") else ".".join(k.split(".")[:2])
+                       for k in model.state_dict() if not k.startswith("encoder.")})
     state = load_model(path).state_dict()
     own = model.state_dict()
     fresh = [k for k in own if k not in state]
