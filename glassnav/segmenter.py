@@ -105,13 +105,13 @@ class Segmenter:
             raise InputError(f"radar_prior: expected bool, integer or float values, got {prior.dtype}")
         prior = prior >= 0.5 if prior.dtype.kind == "f" else prior != 0
         h, w = network_size(rgb.shape[0], rgb.shape[1], tuple(self.card["input_size"]))
-        image = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32)
+        image = resize_rgb(rgb, (h, w)).astype(np.float32)
         if self.card.get("rgb_order", "rgb") == "bgr":
             image = image[..., ::-1]
         image *= np.float32(self.card.get("scale", 1 / 255))
         if self.card.get("mean") is not None:
             image = (image - np.asarray(self.card["mean"], np.float32)) / np.asarray(self.card["std"], np.float32)
-        mask = cv2.resize(prior.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(np.float32)
+        mask = resize_mask(prior.astype(np.uint8), (h, w)).astype(np.float32)
         return np.ascontiguousarray(image.transpose(2, 0, 1)[None]), mask[None, None]
 
     def logits(self, rgb_t: np.ndarray, mask_t: np.ndarray) -> np.ndarray:
@@ -142,6 +142,24 @@ class Segmenter:
         if t >= 1.0:
             return np.zeros(logits.shape, bool)
         return logits >= np.float32(math.log(t / (1.0 - t)))
+
+
+def resize_rgb(rgb: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
+    """Area averaging when shrinking (no aliasing), bilinear otherwise: the same in training,
+    evaluation and the nav loop."""
+    h, w = size_hw
+    if rgb.shape[:2] == (h, w):
+        return rgb
+    shrink = h <= rgb.shape[0] and w <= rgb.shape[1]
+    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def resize_mask(mask: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
+    """Nearest neighbour: a binary mask stays binary."""
+    h, w = size_hw
+    if mask.shape[:2] == (h, w):
+        return mask
+    return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
 def _describe(value) -> str:

@@ -28,6 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from glassnav.errors import InputError
+from glassnav.segmenter import resize_mask, resize_rgb  # the nav loop's resize, so training sees the same
 
 SPLITS = ("train", "val", "test")
 LOW_LIGHT = ("dim", "dark")
@@ -139,22 +140,6 @@ def normalise_rgb(rgb01: np.ndarray, card: dict[str, Any]) -> np.ndarray:
     if std is not None:
         x = x / np.asarray(std, dtype=np.float32)
     return np.ascontiguousarray(x.transpose(2, 0, 1))
-
-
-def resize_rgb(rgb: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
-    """Area averaging when shrinking (no aliasing), bilinear otherwise."""
-    h, w = size_hw
-    if rgb.shape[:2] == (h, w):
-        return rgb
-    shrink = h <= rgb.shape[0] and w <= rgb.shape[1]
-    return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
-def resize_mask(mask: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
-    h, w = size_hw
-    if mask.shape[:2] == (h, w):
-        return mask
-    return cv2.resize(mask, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
 def geometric_augment(rgb: np.ndarray, masks: list[np.ndarray], size_hw: tuple[int, int],
