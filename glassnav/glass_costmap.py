@@ -331,7 +331,7 @@ class GlassCostmap:
         if self.depth_only is not None:
             maps["depth_only_map"] = self.depth_only.to_map
         self.visualizer.log_frame(self.frames - 1, rgb, depth_m, result, self.config, stamp_ns=stamp_ns,
-                                  tracks=result.tracks if self.tracker is not None else None,
+                                  tracks=self.tracker.confirmed() if self.tracker is not None else None,
                                   voxels=self.voxels, **maps)
 
     def _beam(self, world_from_camera: np.ndarray, detection) -> RadarBeam:

@@ -314,7 +314,10 @@ class GlassPlaneTracker:
             near = _near(self._geometry_of_tracks(), view.sensor_xy, reach)
             active = [t for t, n in zip(self.tracks, near) if n]
         for tr in active:
-            tr.kf.Q = q
+            # The noise is the pane's, about its centre s_c along the line: turning the line by dtheta
+            # there moves its offset from the world origin by s_c dtheta (d = n(theta) . p_c).
+            g = np.array([[1.0, 0.0], [0.5 * (tr.extent[0] + tr.extent[1]), 1.0]])
+            tr.kf.Q = g @ q @ g.T
             tr.kf.predict()
         pairs = self._associate(measurements, active)
         matched = set()
@@ -341,7 +344,7 @@ class GlassPlaneTracker:
                 tr.status = "deleted"
             # A tentative track not seen again for a while is noise, in view or not (out of view it
             # would never count its misses, and a long session would pile them up).
-            if tr.status == "tentative" and self.frame - tr.last_hit_frame > cfg.tentative_max_age_frames:
+            if tr.status == "tentative" and self.frame - tr.last_hit_frame >= cfg.tentative_max_age_frames:
                 tr.status = "deleted"
             (self.removed if tr.status in ("deleted", "released") else live).append(tr)
         self.tracks = live + new
@@ -387,9 +390,11 @@ class GlassPlaneTracker:
 
     def _camera_update(self, tr: Track, m: PlaneMeasurement) -> None:
         m = self._aligned(tr, m)
+        ends = tr.segment_xy()
         tr.kf.update(m.z[:, None], HJacobian=lambda x: np.eye(2), Hx=lambda x: x, R=m.covariance,
                      residual=_residual)
         tr.kf.x[0, 0] = wrap(tr.kf.x[0, 0])
+        _keep_ends(tr, ends)
         s0, s1 = self._project_extent(tr, m)
         e = tr.extent
         tr.extent = np.array([min(e[0], s0), max(e[1], s1), min(e[2], m.z0_m), max(e[3], m.z1_m)])
@@ -456,12 +461,22 @@ class GlassPlaneTracker:
         nearest = float(ranges[np.argmin(np.abs(gap))])
         if abs(nearest - rng) > cfg.radar_gate_m:
             return
+        ends = tr.segment_xy()
         tr.kf.update(np.array([[nearest]]), HJacobian=lambda x: H,
                      Hx=lambda x: np.array([[abs(math.cos(x[0, 0]) * origin[0] + math.sin(x[0, 0]) * origin[1]
                                                  - x[1, 0])]]),
                      R=np.array([[r2]]))
         tr.kf.x[0, 0] = wrap(tr.kf.x[0, 0])
+        _keep_ends(tr, ends)
         tr.radar_hits += 1
+
+
+def _keep_ends(tr: Track, ends_xy) -> None:
+    """Re-express the extent on the updated line: the ends stay where they were in the world. The
+    extent is along-line coordinates of the track's own angle, which an update has just changed."""
+    t = direction(tr.theta_rad)
+    s = sorted(float(np.asarray(p) @ t) for p in ends_xy)
+    tr.extent = np.array([s[0], s[1], tr.extent[2], tr.extent[3]])
 
 
 def _residual(z: np.ndarray, hx: np.ndarray) -> np.ndarray:

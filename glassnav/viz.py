@@ -111,6 +111,7 @@ class RerunVisualizer:
         self._static_done = False
         self.frames_logged = 0
         self.frames_skipped = 0
+        self._last = None  # (log_frame's arguments, frame logged, maps logged) of the latest frame
         self._closed = False
 
     # ---- the one verb ----------------------------------------------------------------------------
@@ -124,8 +125,10 @@ class RerunVisualizer:
         (called only when the maps are logged). tracks: objects with
         ``quad_world()`` -> (4, 3) corners in order (e.g. GlassPlaneTracker.confirmed()). voxels: a
         VoxelMap, or (centres (M, 3), is_glass (M,)[, size_m]). What is left out (None) keeps its
-        last logged state in the viewer; an empty ``tracks`` clears the planes.
+        last logged state in the viewer; an empty ``tracks`` clears the planes. ``close()`` logs the
+        last frame in full, maps included, if it was throttled or its maps were not due.
         """
+        args = (index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels)
         world_from_base = np.asarray(result.world_from_base, dtype=np.float64)
         position = world_from_base[:3, 3].copy()
         # Standing still adds nothing: keeps the strip, re-sent every frame, short on long runs.
@@ -137,12 +140,20 @@ class RerunVisualizer:
             self.frames_skipped += 1
             self._skipped_in_row += 1
             maps_given = glass_map is not None or depth_only_map is not None
-            if maps_given and self._skipped_in_row % self.map_every_n == 0:
+            logged_maps = maps_given and self._skipped_in_row % self.map_every_n == 0
+            if logged_maps:
                 self._set_time(index, stamp_ns)
                 self._log_maps(glass_map, depth_only_map)
+            self._last = (args, False, logged_maps)
             return False
         self._last_logged_s = now
         self._skipped_in_row = 0
+        self._log_full(args, maps=self.frames_logged % self.maps_every_logged == 0)
+        return True
+
+    def _log_full(self, args, maps: bool) -> None:
+        index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels = args
+        world_from_base = np.asarray(result.world_from_base, dtype=np.float64)
         if not self._static_done:
             self._log_static(config)
         self._set_time(index, stamp_ns)
@@ -152,14 +163,24 @@ class RerunVisualizer:
         self._log_camera(world_from_camera, rgb, depth_m, result.glass_mask, result.radar_prior)
         self._log_radar(world_from_radar, result, config.radar.beamwidth_deg)
         self._log_world(result.glass_points_world, tracks, voxels)
-        if self.frames_logged % self.maps_every_logged == 0:
+        if maps:
             self._log_maps(glass_map, depth_only_map)
         self.frames_logged += 1
-        return True
+        self._last = (args, True, maps)
 
     def close(self) -> None:
-        """Flush everything queued and close the sinks (the .rrd is complete afterwards)."""
+        """Log the last frame in full if it was not (throttled, or its maps not due), so the viewer
+        ends on the final state; then flush everything queued and close the sinks (the .rrd is
+        complete afterwards)."""
         if not self._closed:
+            if self._last is not None:
+                args, frame_logged, maps_logged = self._last
+                if not frame_logged:
+                    self._log_full(args, maps=True)
+                elif not maps_logged:
+                    self._set_time(args[0], args[5])
+                    self._log_maps(args[6], args[7])
+                self._last = None
             self.rec.flush()
             self.rec.disconnect()
             self._closed = True

@@ -183,3 +183,28 @@ def test_tracking_draws_the_confirmed_pane(setup):
     # The pane stands at x = 3 m, facing the robot: normal along world x, 3 m offset.
     assert abs(np.cos(track.theta_rad)) == pytest.approx(1.0, abs=0.01)
     assert abs(track.d_m) == pytest.approx(3.0, abs=0.05)
+
+
+def test_the_visualizer_keeps_every_confirmed_pane_not_just_those_in_reach():
+    """A pane the robot left 20 m behind is still held (and drawn); this frame's tracks are the near ones."""
+    from glassnav.config import CameraConfig, RadarConfig
+    from glassnav.radar import synthetic_iq
+
+    class Spy:
+        enabled = True
+        tracks = None
+
+        def log_frame(self, index, *args, tracks=None, **kwargs):
+            Spy.tracks = tracks
+
+        def close(self):
+            pass
+
+    config = GlassnavConfig(camera=CameraConfig().scaled_to(160, 120), model=ModelConfig(path="none"))
+    costmap = GlassCostmap(config, visualizer=Spy())
+    costmap.tracker.restore({"next_id": 1, "frame": 50, "tracks": [
+        {"id": 0, "x": [np.pi, -20.0], "P": [[1e-6, 0], [0, 1e-6]], "extent": [-1.0, 1.0, 0.2, 1.8],
+         "status": "confirmed", "hits": 40, "misses": 0, "radar_past": 0, "radar_hits": 0}]})
+    result = costmap.update(np.full((120, 160, 3), 120, np.uint8), np.full((120, 160), 3.0, np.float32),
+                            synthetic_iq([], [], RadarConfig(), rng=np.random.default_rng(0)), (0, 0, 0))
+    assert result.tracks == () and [t.id for t in Spy.tracks] == [0]

@@ -133,8 +133,8 @@ def test_replay_saves_a_rerun_recording(pane_session, tmp_path):
     indices = list(range(25))
     for entity in PER_FRAME:  # tracked planes and voxels included: --tracking --maps both
         assert frames_of[entity] == indices, entity
-    for entity in MAPS:
-        assert frames_of[entity] == indices[::5], entity
+    for entity in MAPS:  # every 5th frame, and the last one: the recording ends on the exported maps
+        assert frames_of[entity] == indices[::5] + [24], entity
     summary = json.loads((out / "summary.json").read_text())
     assert summary["voxels"]["glass"] > 0 and (out / "voxels.ply").is_file() and (out / "map.yaml").is_file()
 

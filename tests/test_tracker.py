@@ -2,6 +2,7 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from glassnav.tracker import GlassPlaneTracker, PlaneMeasurement, TrackerConfig, View, measure_planes, wrap
 
@@ -196,3 +197,28 @@ def test_panes_out_of_reach_wait_and_stale_tentative_tracks_are_dropped(rng):
         tracker.update([], far_view)
     assert tracker.tracks == [pane] and pane.status == "confirmed"  # the noise went, the pane waited
     assert np.array_equal(pane.state, state) and pane.misses == 0  # out of reach: neither predicted nor missed
+
+
+def _track_far_pane(offset_y, frames, seed=1):
+    """A 1 m pane (x in [0, 1] + offset, y = 2 m + offset) seen from 2 m for ``frames`` frames."""
+    rng = np.random.default_rng(seed)
+    tracker = GlassPlaneTracker(TrackerConfig())
+    sensor = np.array([0.5, offset_y])
+    for _ in range(frames):
+        pts = np.column_stack([rng.uniform(0, 1, 200), offset_y + 2 + rng.normal(0, 0.01, 200), rng.uniform(0.2, 1.8, 200)])
+        tracker.update(measure_planes(pts, sensor, tracker.config), View(tuple(sensor), math.pi / 2, 1.5, 4.5))
+    (track,) = tracker.tracks
+    (x0, y0), (x1, y1) = track.segment_xy()
+    return sorted([x0, x1]), (y0 + y1) / 2 - offset_y - 2
+
+
+def test_a_pane_far_from_the_world_origin_is_tracked_as_one_near_it():
+    """The extent is along-line coordinates of the track's angle and the process noise acts on
+    (theta, d) from the world origin: both are re-expressed at the pane, so where the origin lies
+    changes nothing (before, the drawn pane grew to 1.15 m at 60 m from the origin)."""
+    near, near_err = _track_far_pane(0.0, 300)
+    for offset in (60.0, 150.0):
+        far, far_err = _track_far_pane(offset, 300)
+        assert far == [pytest.approx(v, abs=0.005) for v in near]
+        assert abs(far_err) < 0.01 and abs(far_err - near_err) < 0.002
+    assert near == [pytest.approx(0.0, abs=0.01), pytest.approx(1.0, abs=0.01)]

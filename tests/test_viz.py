@@ -160,6 +160,18 @@ def test_throttle_skips_fast_frames_but_keeps_maps_fresh(frames, tmp_path):
     assert len(_last_row(path, viz.TRAJECTORY, "LineStrips3D:strips")[0]) == 9
 
 
+def test_closing_logs_a_throttled_last_frame_in_full(frames, tmp_path):
+    ticks = iter([0.0, 0.15, 0.20])  # the last two frames come faster than 10 Hz
+    path = tmp_path / "last.rrd"
+    vis = viz.RerunVisualizer(rrd_path=path, max_rate_hz=10.0, clock=lambda: next(ticks))
+    with vis:
+        _log_all(vis, frames[:3], stamps=False)
+        assert (vis.frames_logged, vis.frames_skipped) == (2, 1)  # frame 2 throttled so far
+    frames_of, _ = _read_rrd(path)
+    for entity in PER_FRAME + MAPS:  # the viewer ends on the last frame and the final maps
+        assert frames_of[entity][-1] == 2, entity
+
+
 def test_blueprint_builds_both_layouts():
     import rerun.blueprint as rrb
 
