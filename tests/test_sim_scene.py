@@ -89,6 +89,27 @@ def test_ground_truth_rasterises_every_wall_and_pane():
     assert 80 <= occupied[row].sum() <= 82
 
 
+@pytest.mark.parametrize("yaw_deg", [30, 45, 82, 97, 106])
+def test_a_rotated_glass_room_is_sealed_in_the_ground_truth(yaw_deg):
+    """A square room of glass walls turned by yaw_deg: no 8-connected path from inside to out (point
+    sampling along each pane left cells it clips at a corner, and such rooms leaked)."""
+    c, s_ = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+    corners = [(3 + 1.5 * (c * x - s_ * y), 3 + 1.5 * (s_ * x + c * y)) for x, y in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    panes = [{"from": list(a), "to": list(b), "kind": "wall"} for a, b in zip(corners, corners[1:] + corners[:1])]
+    gt = ground_truth_map(_scene(glass=panes), GridConfig(resolution_m=0.05))
+    wall = gt.glass_mask()
+    seen = np.zeros_like(wall)
+    (r0, c0), = gt.cell_of(np.array([[3.0, 3.0]]))
+    todo = [(r0, c0)]
+    while todo:  # flood the free cells 8-connected from the room's centre
+        r, col = todo.pop()
+        if not (0 <= r < wall.shape[0] and 0 <= col < wall.shape[1]) or seen[r, col] or wall[r, col]:
+            continue
+        seen[r, col] = True
+        todo += [(r + dr, col + dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    assert seen.any() and not (seen[0].any() or seen[-1].any() or seen[:, 0].any() or seen[:, -1].any())
+
+
 def test_builtin_library():
     names = builtin_names()
     assert len(names) >= 6

@@ -14,9 +14,31 @@ from glassnav.sim.scene import Scene
 
 
 def _segment_cells(a, b, res: float, origin: np.ndarray) -> np.ndarray:
-    """(N, 2) unique (row, col) of the cells the segment a -> b passes through."""
+    """(N, 2) unique (row, col) of the cells the segment a -> b passes through (points sampled at
+    res / 4: boxes' outlines, whose inside is filled anyway)."""
     cells = np.floor((segment_points(a, b, res / 4) - origin) / res).astype(np.int64)
     return np.unique(cells[:, ::-1], axis=0)
+
+
+def _crossed_cells(a, b, res: float, origin: np.ndarray) -> np.ndarray:
+    """(N, 2) (row, col) of every cell the segment a -> b crosses, in order, one axis step at a time
+    (Amanatides and Woo), so the line is 4-connected: no diagonal gap an 8-connected planner could
+    slip through, which sampling points along it leaves where it clips a cell's corner."""
+    p = (np.asarray(a, np.float64) - origin) / res
+    q = (np.asarray(b, np.float64) - origin) / res
+    cell, end = np.floor(p).astype(np.int64), np.floor(q).astype(np.int64)
+    d = q - p
+    step = np.sign(d).astype(np.int64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_delta = np.where(step != 0, 1.0 / np.abs(d), np.inf)
+        t_max = np.where(step > 0, (cell + 1 - p) / d, np.where(step < 0, (cell - p) / d, np.inf))
+    out = [tuple(cell)]
+    for _ in range(int(np.abs(end - cell).sum())):
+        axis = int(np.argmin(t_max))
+        cell[axis] += step[axis]
+        t_max[axis] += t_delta[axis]
+        out.append(tuple(cell))
+    return np.array(out, np.int64)[:, ::-1]
 
 
 def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: float = 1.0) -> GridMap:
@@ -37,10 +59,10 @@ def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: flo
 
     for wall in scene.walls:
         if overlaps(0.0, wall.height_m):
-            rc = _segment_cells(wall.start, wall.end, res, origin)
+            rc = _crossed_cells(wall.start, wall.end, res, origin)
             occupied[rc[:, 0], rc[:, 1]] = True
     for pane in scene.glass:
-        rc = _segment_cells(pane.start, pane.end, res, origin)
+        rc = _crossed_cells(pane.start, pane.end, res, origin)
         if overlaps(pane.bottom_m, pane.top_m):
             glass[rc[:, 0], rc[:, 1]] = True
         if overlaps(pane.bottom_m, pane.top_m) or (pane.kind == "window" and pane.bottom_m >= band[0]):
