@@ -51,6 +51,7 @@ class CameraConfig:
     max_depth_m: float = 6.0
 
     def validate(self) -> None:
+        _integers(self, "width", "height")
         _positive(self, "width", "height", "fx", "fy", "depth_scale_m", "max_depth_m")
         if not 0.0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError(f"camera.min_depth_m must be in [0, max_depth_m), got {self.min_depth_m}")
@@ -78,10 +79,15 @@ class RadarConfig:
     beamwidth_deg: float = 40.0
 
     def validate(self) -> None:
+        _integers(self, "start_point", "num_points", "step_length", "profile", "sweeps_per_frame", "hwaas",
+                  "receiver_gain")
         _positive(self, "num_points", "step_length", "base_step_length_m", "sweeps_per_frame",
-                  "beamwidth_deg")
+                  "beamwidth_deg", "prf_hz")
         if self.profile not in PROFILE_FWHM_POINTS:
             raise ConfigError(f"radar.profile must be 1..5, got {self.profile}")
+        if not (1 <= self.hwaas <= 511 and 0 <= self.receiver_gain <= 23):  # the A121's ranges
+            raise ConfigError(f"radar.hwaas must be 1..511 and radar.receiver_gain 0..23, got {self.hwaas} "
+                              f"and {self.receiver_gain}")
 
     def distances_m(self) -> np.ndarray:
         """Distance of every point: (start_point + i * step_length) * base_step_length_m."""
@@ -535,6 +541,14 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
         except (TypeError, ValueError):
             raise ConfigError(f"{where}: expected numbers in the 4x4 matrix") from None
     return value
+
+
+def _integers(obj: Any, *names: str) -> None:
+    section = type(obj).__name__.removesuffix("Config").lower()
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise ConfigError(f"{section}.{name} must be an integer, got {value!r}")
 
 
 def _positive(obj: Any, *names: str) -> None:

@@ -235,3 +235,31 @@ def test_bad_pose_is_rejected():
         reflectors(scene(ROOM), np.eye(3), RADAR)
     with pytest.raises(InputError, match="world_from_radar"):
         radar_frame(scene(ROOM), 2 * np.eye(4), RADAR, np.random.default_rng(0))
+
+
+def test_a_scene_far_from_the_world_origin_returns_as_near_it():
+    """Specular returns of one plane are merged by their foot point; the key once overflowed past 1 km."""
+    import dataclasses
+
+    from glassnav.geometry import from_xy_yaw
+    from glassnav.sim.geometry import build
+    from glassnav.sim.library import builtin
+    from glassnav.sim.radar import reflectors
+    from glassnav.sim.simulate import Rig
+
+    scene = builtin("pane_room")
+    rig = Rig.for_scene(scene)
+
+    def strongest(dx, dy):
+        def shift(p):
+            return (p[0] + dx, p[1] + dy)
+        moved = dataclasses.replace(
+            scene, walls=tuple(dataclasses.replace(w, start=shift(w.start), end=shift(w.end)) for w in scene.walls),
+            glass=tuple(dataclasses.replace(g, start=shift(g.start), end=shift(g.end)) for g in scene.glass))
+        world_from_radar = from_xy_yaw(0.5 + dx, dy, 0.0) @ rig.base_from_camera @ rig.camera_from_radar
+        spec = [r for r in reflectors(build(moved), world_from_radar, rig.radar) if r.kind == "specular"]
+        return sorted((round(r.range_m, 2), round(r.amplitude, -1)) for r in spec if r.amplitude > 100)
+
+    here = strongest(0, 0)
+    assert [r for r, _ in here] == [2.5, 5.5]  # the pane and the wall behind it
+    assert strongest(-1500, -1500) == here

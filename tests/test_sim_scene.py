@@ -36,6 +36,11 @@ def test_round_trip_through_json(tmp_path):
     ({"camera": {"widht": 640}}, "camera: unknown field(s) ['widht']"),
     ({"base_from_camera": [[2, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}, "base_from_camera"),
     ({"floor": "wood"}, "unknown field(s) ['floor']"),
+    ({"seed": -1}, "seed: expected an integer >= 0"),
+    ({"radar": {"hwaas": 0}}, "radar.hwaas must be 1..511"),
+    ({"radar": {"num_points": 2.5}}, "radar.num_points must be an integer"),
+    ({"camera": {"width": 160.5}}, "camera.width must be an integer"),
+    ({"trajectory": {"waypoints": [[0, 0, 0], [5, 0, 0]], "speed_m_s": 1e-9}}, "expected at most 1000000"),
     ({"version": 2}, "version"),
     ({"walls": [{"from": [0, 0], "to": [1, 0], "height": 4.0}]}, "ceiling_m"),
 ])

@@ -52,6 +52,11 @@ Depth, a D455 (active IR stereo, so independent of the lighting):
 - 0 outside [min_depth_m, max_depth_m] (tested after noise and quantisation); uint16 in
   ``depth_scale_m`` units.
 
+Known limit: a mirror's reflected ray ends on the first surface it meets, glass included, so where
+a mirror shows a pane its depth is the pane's virtual depth; a D455 would match what lies behind the
+pane (or nothing). Fixing it changes every dataset with mirrors facing glass, and with them every
+model figure, so it waits for the next regeneration of the training data.
+
 Deterministic: textures and light maps depend only on the geometry and ``texture_seed``; noise
 only on ``rng``, drawn in a fixed order (RGB noise, depth noise, dropout field).
 """

@@ -15,7 +15,11 @@ The model, with its numbers (amplitudes in sensor units at receiver gain 10 unle
   0.5 on an edge, and decaying as the foot moves outside (the edge return, tapered off beyond about
   two Fresnel radii sqrt(lambda d / 2), 8 cm at 2.5 m), so a pane turned away from the radar, whose
   foot falls beside it, is nearly invisible. Coplanar pieces (a pane and its frame bars) share a
-  foot and are summed as complex values into one return. Mirrors reflect like metal.
+  foot and are summed as complex values into one return. Mirrors reflect like metal. Known limit:
+  a mirror hung on a wall shares the wall's plane, so its return includes the wall's, and diffuse
+  rays inside its rectangle may be credited to the wall (the camera resolves such surfaces, this
+  model does not yet; fixing it waits for the next regeneration of the training data, as in
+  ``sim.camera``).
 - **Diffuse returns of rough surfaces.** A grid of 9 x 9 directions over +-beamwidth in azimuth and
   elevation is cast; a hit on a surface of roughness r > 0 at range R with incidence i gives
   ``K * reflectivity * r * beam(theta) * cos(i) * sqrt(dOmega / pi) / R``. That is a point scatterer
@@ -280,11 +284,11 @@ def _merge_coplanar(dist: np.ndarray, amp: np.ndarray, foot: np.ndarray,
         return dist, np.abs(amp), surface
     order = np.argsort(-np.abs(amp), kind="stable")
     dist, amp, foot, surface = dist[order], amp[order], foot[order], surface[order]
-    # 1 mm: the same plane gives the same foot to float precision, parallel planes do not. The
-    # three millimetre coordinates (within +-1 km) pack into one int64 key.
-    mm = np.rint(foot / 1e-3).astype(np.int64) + (1 << 20)
-    key = (mm[:, 0] << 42) | (mm[:, 1] << 21) | mm[:, 2]
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    # 1 mm: the same plane gives the same foot to float precision, parallel planes do not. Rows of
+    # millimetre coordinates, anywhere in the world (packing them into one int64 overflowed past 1 km).
+    mm = np.rint(foot / 1e-3).astype(np.int64)
+    _, first, inverse = np.unique(mm, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
     total = np.bincount(inverse, amp.real) + 1j * np.bincount(inverse, amp.imag)
     return dist[first], np.abs(total), surface[first]
 

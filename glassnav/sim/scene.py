@@ -26,6 +26,7 @@ MATERIALS = ("plaster", "concrete", "brick", "wood", "metal")
 GLASS_KINDS = ("window", "door", "wall", "mirror")
 LIGHTING = ("daylight", "indoor", "dim", "dark", "glare")
 MAX_SCENE_BYTES = 4 << 20
+MAX_TRAJECTORY_FRAMES = 1_000_000  # a day at 10 Hz is 864 000; more is a unit mistake (speed in mm/s?)
 
 
 class SceneError(GlassnavError, ValueError):
@@ -168,7 +169,10 @@ def parse_scene(data: Any) -> Scene:
     tallest = max([w.height_m for w in walls] + [g.top_m for g in glass] + [b.size[2] for b in boxes] + [0.0])
     if tallest > ceiling + 1e-9:
         raise SceneError(f"ceiling_m: {ceiling} m is below the tallest element ({tallest} m)")
-    return Scene(name=p.string("name", "unnamed"), seed=p.integer("seed", 0), walls=walls, glass=glass, boxes=boxes,
+    seed = p.integer("seed", 0)
+    if seed < 0:
+        raise SceneError(f"seed: expected an integer >= 0, got {seed}")
+    return Scene(name=p.string("name", "unnamed"), seed=seed, walls=walls, glass=glass, boxes=boxes,
                  lighting=lighting, trajectory=trajectory, camera=camera, radar=radar, ceiling_m=ceiling, **extrinsics)
 
 
@@ -207,7 +211,13 @@ def _trajectory(p: "_Parser") -> Trajectory:
     if len(raw) < 2:
         raise SceneError(f"{p.where}.waypoints: expected at least two [x, y, yaw_deg], got {len(raw)}")
     points = tuple(_Parser({"w": w}, f"{p.where}.waypoints[{i}]").vector("w", 3) for i, w in enumerate(raw))
-    return Trajectory(points, p.number("speed_m_s", 0.5, positive=True), p.number("rate_hz", 10.0, positive=True))
+    speed, rate = p.number("speed_m_s", 0.5, positive=True), p.number("rate_hz", 10.0, positive=True)
+    xy = np.asarray(points)[:, :2]
+    frames = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) / speed * rate
+    if frames > MAX_TRAJECTORY_FRAMES:
+        raise SceneError(f"{p.where}: speed_m_s {speed} and rate_hz {rate} give about {frames:.3g} frames along "
+                         f"its waypoints; expected at most {MAX_TRAJECTORY_FRAMES}")
+    return Trajectory(points, speed, rate)
 
 
 def _config(cls: type, data: dict, name: str):
