@@ -59,7 +59,8 @@ def run(session: glassnav.Session, out_dir: str, model: str = "default", publish
     occupancy = costmap.occupancy()
     summary = {"frames": used, "skipped": skipped, "median_update_ms": float(np.median(update_ms)) if update_ms else None,
                "occupied_cells": int((occupancy == 100).sum()), "files": {k: str(v) for k, v in paths.items()}}
-    print(f"{used} frames ({len(skipped)} skipped), median update {summary['median_update_ms']:.1f} ms, "
+    median = "n/a" if summary["median_update_ms"] is None else f"{summary['median_update_ms']:.1f} ms"
+    print(f"{used} frames ({len(skipped)} skipped), median update {median}, "
           f"{summary['occupied_cells']} occupied cells; wrote {', '.join(sorted(summary['files']))} to {out_dir}")
     return summary
 

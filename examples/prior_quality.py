@@ -35,9 +35,9 @@ from glassnav.model.data import read_manifest
 from glassnav.prior import prior_range
 from glassnav.radar import detect
 from glassnav.sim import library
-from glassnav.sim.dataset import stored_prior
+from glassnav.sim.dataset import frame_poses, stored_prior
 from glassnav.sim.geometry import build
-from glassnav.sim.simulate import Rig, poses, render_frame
+from glassnav.sim.simulate import Rig, render_frame
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -72,7 +72,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         scene = library.resolve(name).with_lighting("daylight")
         rig = Rig.for_scene(scene, (manifest["camera"]["width"], manifest["camera"]["height"]))
         geometry = build(scene)
-        for i, world_from_base in enumerate(poses(scene, frames.get(name))):
+        views = manifest.get("views", "trajectory")
+        for i, world_from_base in enumerate(frame_poses(scene, geometry, rig, views,
+                                                        manifest.get("frames_per_scene", frames.get(name)))):
             frame, iq = render_frame(geometry, scene, rig, world_from_base, i)
             range_m = prior_range(detect(iq, rig.radar, config.peaks), config.prior, config.peaks.method)
             gt = frame.glass_mask

@@ -283,13 +283,15 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
     result = Path(result_dir)
     path = result / "map.npz" if result.is_dir() else result
     grid = load_map(path)
+    if not isinstance(grid, GridMap):  # a nav2 map: its cells as occupied / free / unknown
+        grid = _grid_of_nav2(grid, path)
     scene = resolve(str(scene_path))
     rig = Rig.for_scene(scene, size)
     config = rig_config(rig)
     config = dataclasses.replace(config, grid=dataclasses.replace(config.grid, resolution_m=grid.resolution_m))
     truth = ground_truth_map(scene, config.grid)
     camera, cams, source = config.camera, [p @ rig.base_from_camera for p in poses(scene)], "scene trajectory"
-    session = _replayed_session(result)
+    session = _replayed_session(result if result.is_dir() else result.parent)
     if session is not None:
         world_from_base = [r.world_from_base for r in session.records if r.world_from_base is not None]
         if world_from_base:
@@ -297,6 +299,20 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
             cams = [p @ session.base_from_camera for p in world_from_base]
     visible = visible_cells(truth, cams, camera, config.grid.obstacle_max_range_m)
     return {"map": str(path), "scene": scene.name, "poses_from": source, **map_metrics(truth, grid, visible)}
+
+
+def _grid_of_nav2(nav2, path: Path) -> GridMap:
+    """A GridMap of a nav2 map's cells (100 occupied, 0 free, -1 not observed; the glass layer is not
+    in a nav2 map, and map metrics do not need it)."""
+    if abs(nav2.yaw) > 1e-9:
+        raise InputError(f"{path}: a rotated map (origin yaw {nav2.yaw}) cannot be scored; expected yaw 0")
+    grid = GridConfig(resolution_m=nav2.resolution_m)
+    occ = np.asarray(nav2.occupancy)
+    log_odds = np.where(occ >= 50, grid.clamp_max, np.where(occ >= 0, grid.clamp_min, 0.0)).astype(np.float32)
+    return GridMap(log_odds=log_odds, glass=np.zeros(occ.shape, np.float32), observed=occ >= 0,
+                   origin_xy_m=tuple(nav2.origin_xy_m), resolution_m=nav2.resolution_m,
+                   occupied_logodds=grid.occupied_logodds, free_logodds=grid.free_logodds,
+                   glass_threshold=grid.glass_threshold)
 
 
 def _replayed_session(result: Path):

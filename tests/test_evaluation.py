@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from glassnav.config import CameraConfig, GridConfig
+from glassnav.config import CameraConfig, GlassnavConfig, GridConfig, ModelConfig
 from glassnav.evaluation import evaluate_map, map_metrics, project_voxels, visible_cells
 from glassnav.exports import save_npz
 from glassnav.geometry import from_xy_yaw
@@ -136,6 +136,23 @@ def test_evaluate_map_reads_a_replay_result(tmp_path):
     m = evaluate_map(tmp_path, "pane_room")
     assert m["glass_recall"] == 1.0 and m["opaque_recall"] == 1.0 and m["false_obstacles"] == 0.0
     assert m["glass_cells"] > 0
+
+
+def test_evaluate_map_takes_the_folder_its_npz_or_its_nav2_yaml(tmp_path):
+    """All three name the same replay: the poses come from its session, and the trinary nav2 map
+    scores as the lossless grid does."""
+    from glassnav.replay import replay
+    from glassnav.sim.library import builtin
+    from glassnav.sim.simulate import simulate_session
+
+    session = simulate_session(builtin("pane_room"), tmp_path / "s", size=(160, 120), max_frames=12)
+    replay(session, tmp_path / "out", config=GlassnavConfig(model=ModelConfig(path="none")), progress=False)
+    runs = [evaluate_map(p, "pane_room") for p in (tmp_path / "out", tmp_path / "out" / "map.npz",
+                                                   tmp_path / "out" / "map.yaml")]
+    assert {r["poses_from"] for r in runs} == {f"session {session}"}
+    for key in ("glass_recall", "opaque_recall", "false_obstacles", "glass_cells"):
+        assert runs[2][key] == pytest.approx(runs[0][key], abs=0.02) and runs[1][key] == runs[0][key], key
+    assert runs[0]["glass_recall"] > 0.5
 
 
 def test_a_pane_held_beside_its_cells_leaves_no_gap_with_a_tolerance():

@@ -31,6 +31,10 @@ def test_nav_loop_builds_maps_and_skips_a_broken_frame(tmp_path):
     assert [index for index, _ in summary["skipped"]] == [3]
     assert summary["occupied_cells"] > 0
     assert (tmp_path / "maps" / "map.yaml").is_file() and (tmp_path / "maps" / "glass_mask.pgm").is_file()
+    for png in (session / "rgb").glob("*.png"):  # nothing usable at all: still a clean summary
+        png.write_bytes(b"not a png")
+    empty = _example("nav_loop").main([str(session), "--model", "none", "--out", str(tmp_path / "none")])
+    assert empty["frames"] == 0 and len(empty["skipped"]) == 8 and empty["median_update_ms"] is None
 
 
 def test_darkness_sweep_rerenders_darker_frames_and_keeps_the_prior(tmp_path):
@@ -93,6 +97,20 @@ def test_prior_quality_rebuilds_the_stored_prior_and_tau_only_shrinks_it(tmp_pat
     assert dropped > 0
     for folder, step in ((plain, None), (stepped, 0.05)):
         assert json.loads((folder / "manifest.json").read_text())["config"]["prior"]["surface_step_rel"] == step
+
+
+def test_prior_quality_scores_a_facing_dataset_at_its_own_poses(tmp_path):
+    """At tau as stored, the example's figures are those of the stored masks: it re-renders the
+    poses the dataset was rendered at (views facing the glass, not the trajectory)."""
+    root = simulate_dataset(tmp_path / "f", [library.generate(3)], frames_per_scene=3, lightings=("daylight",),
+                            size=(96, 72), views="facing")
+    rows = _example("prior_quality").main([str(root), "--split", "train", "--taus", str(PriorConfig().tau_m)])
+    tp = fp = fn = 0
+    for mask in (root / "train" / "radar_mask").glob("*.png"):
+        prior = cv2.imread(str(mask), 0) > 0
+        gt = cv2.imread(str(root / "train" / "gt_masks" / mask.name), 0) > 0
+        tp, fp, fn = tp + (prior & gt).sum(), fp + (prior & ~gt).sum(), fn + (~prior & gt).sum()
+    assert tp > 0 and rows[0]["iou"] == tp / (tp + fp + fn)
 
 
 def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):
