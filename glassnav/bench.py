@@ -34,8 +34,10 @@ def bench_scene(frames: int):
                                trajectory=Trajectory(((0.5, -0.8, 0.0), (0.5, 0.8, 0.0)), 0.5, (frames - 1) / 3.2))
 
 
-def bench_core(frames: int = 12, repeats: int = 10, octomap_frames: int = 3) -> dict:
-    """Time ``GlassCostmap.update`` stage by stage and OctoMap on the same frames."""
+def bench_core(frames: int = 12, repeats: int = 10) -> dict:
+    """Time ``GlassCostmap.update`` stage by stage and OctoMap on the same frames: OctoMap given each
+    frame's whole cloud (every depth pixel, as it is usually fed) and the pixels glassnav's scan reads
+    (every ``grid.depth_stride``-th row and column)."""
     with tempfile.TemporaryDirectory() as tmp:
         session = Session.open(simulate_session(bench_scene(frames), Path(tmp) / "bench"))
         data = [session[i] for i in range(len(session))]
@@ -53,9 +55,11 @@ def bench_core(frames: int = 12, repeats: int = 10, octomap_frames: int = 3) -> 
     out = {"frames": len(data), "updates": len(totals), "image": f"{config.camera.width}x{config.camera.height}",
            "stage_ms": {s: float(np.median(v)) for s, v in laps.items()},
            "update_ms": float(np.median(totals)), "update_p95_ms": float(np.percentile(totals, 95))}
-    out["octomap"] = _bench_octomap(data[:octomap_frames], config)
+    out["octomap"] = _bench_octomap(data, config, stride=1)
     if out["octomap"]:
         out["octomap_ratio"] = out["octomap"]["insert_ms"] / out["update_ms"]
+        out["octomap_strided"] = _bench_octomap(data, config, stride=config.grid.depth_stride)
+        out["octomap_strided_ratio"] = out["octomap_strided"]["insert_ms"] / out["update_ms"]
     return out
 
 
@@ -205,14 +209,17 @@ def bench_render(frames: int = 10, sizes: tuple = ((320, 240), (640, 480))) -> d
     return out
 
 
-def depth_cloud_world(depth: np.ndarray, config: GlassnavConfig, world_from_base: np.ndarray) -> tuple:
-    """Every valid depth pixel (sensor units) as a world point cloud (N, 3) and the camera origin."""
+def depth_cloud_world(depth: np.ndarray, config: GlassnavConfig, world_from_base: np.ndarray,
+                      stride: int = 1) -> tuple:
+    """Every ``stride``-th valid depth pixel (sensor units) as a world point cloud (N, 3), and the
+    camera origin."""
     world_from_camera = world_from_base @ np.asarray(config.base_from_camera)
     depth_m = depth.astype(np.float64) * config.camera.depth_scale_m
-    return depth_points_world(depth_m, config.camera, world_from_camera), world_from_camera[:3, 3].copy()
+    return (depth_points_world(depth_m, config.camera, world_from_camera, stride=stride),
+            world_from_camera[:3, 3].copy())
 
 
-def _bench_octomap(frames: list, config: GlassnavConfig) -> dict | None:
+def _bench_octomap(frames: list, config: GlassnavConfig, stride: int = 1) -> dict | None:
     try:
         import pyoctomap
     except ImportError:
@@ -220,14 +227,14 @@ def _bench_octomap(frames: list, config: GlassnavConfig) -> dict | None:
     tree = pyoctomap.OcTree(config.grid.resolution_m)
     times, points = [], []
     for f in frames:
-        cloud, origin = depth_cloud_world(f.depth, config, f.world_from_base)
+        cloud, origin = depth_cloud_world(f.depth, config, f.world_from_base, stride)
         t0 = time.perf_counter()
         tree.insertPointCloud(cloud, origin, max_range=config.grid.raytrace_max_range_m)
         times.append((time.perf_counter() - t0) * 1e3)
         points.append(len(cloud))
     return {"insert_ms": float(np.median(times)), "points": int(np.median(points)),
             "resolution_m": config.grid.resolution_m, "max_range_m": config.grid.raytrace_max_range_m,
-            "version": getattr(pyoctomap, "__version__", "?")}
+            "stride": stride, "frames": len(frames), "version": getattr(pyoctomap, "__version__", "?")}
 
 
 def bench_tracking(frames: int = 12, repeats: int = 10, size: tuple[int, int] = (320, 240)) -> dict:
@@ -336,12 +343,17 @@ def markdown(result: dict, command: str) -> str:
     lines += [f"| **whole update** | **{result['update_ms']:.2f}** (p95 {result['update_p95_ms']:.2f}) |", ""]
     oc = result.get("octomap")
     if oc:
-        lines += [f"OctoMap `insertPointCloud` of the same frames (pyoctomap {oc['version']}, "
-                  f"{oc['resolution_m']} m, max range {oc['max_range_m']} m, {oc['points']} points): "
-                  f"**{oc['insert_ms']:.0f} ms**, {result['octomap_ratio']:.0f}x the glassnav update.", ""]
+        st = result["octomap_strided"]
+        lines += [f"OctoMap `insertPointCloud` of the same {oc['frames']} frames (pyoctomap {oc['version']}, "
+                  f"{oc['resolution_m']} m, max range {oc['max_range_m']} m, medians): each frame's whole cloud "
+                  f"({oc['points']} points) **{oc['insert_ms']:.0f} ms**, {result['octomap_ratio']:.0f}x the "
+                  f"glassnav update; the pixels glassnav's scan reads (one in {st['stride']} along each image axis, "
+                  f"{st['points']} points) {st['insert_ms']:.0f} ms, {result['octomap_strided_ratio']:.0f}x.", ""]
         ok_ms, ok_ratio = result["update_ms"] <= 10.0, result["octomap_ratio"] >= 50.0
+        ok_strided = result["octomap_strided_ratio"] >= 50.0
         lines += [f"Goals: whole update 10 ms or less ({'met' if ok_ms else 'NOT met'}), at least 50x cheaper "
-                  f"than OctoMap's insert ({'met' if ok_ratio else 'NOT met'}).", ""]
+                  f"than OctoMap's insert of the frame ({'met' if ok_ratio else 'NOT met'}; given only the "
+                  f"pixels glassnav reads, {'met' if ok_strided else 'NOT met'}).", ""]
     else:
         lines += ["OctoMap not measured: pyoctomap is not installed (`pip install 'glassnav[bench]'`).", ""]
     return "\n".join(lines)

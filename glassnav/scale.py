@@ -91,22 +91,38 @@ def big_map_cost(side_m: float = 200.0, resolution_m: float = 0.05) -> dict:
 
 
 def bench_scale(total: int = 20000, segment_frames: int = 60, size: tuple[int, int] = (320, 240)) -> dict:
-    from glassnav.evaluation import render_frames, rig_config
+    from glassnav.evaluation import render_frames
     from glassnav.sim.library import builtin
 
     scene = builtin("glass_door_corridor")
-    rig, segment = render_frames(scene, size, segment_frames)
+    _, segment = render_frames(scene, size, segment_frames)
     xs = [f.world_from_base[0, 3] for f in segment]
     shift_m = float(max(xs) - min(xs)) + 6.0  # past what one pass maps, so each pass adds new area
-    config = rig_config(rig)
     marks = tuple(m for m in CHECKPOINTS if m <= total)
     out = {"scene": scene.name, "segment_frames": len(segment), "size": f"{size[0]}x{size[1]}", "shift_m": shift_m,
            "total": total}
-    out["route"] = long_session(GlassCostmap(config), segment, total, shift_m, marks=marks)
-    out["loop"] = long_session(GlassCostmap(config), segment, min(total, 10000), 0.0,
-                               marks=tuple(m for m in marks if m <= 10000))
-    out["big_map"] = big_map_cost()
+    # Each case in a process of its own: freed tiles stay in the allocator's heap, so a case run after
+    # the route would reuse them and show the route's RSS (and the big map +0 MB).
+    out["route"] = _fresh_process(_session_case, scene.name, size, segment_frames, total, shift_m, marks)
+    out["loop"] = _fresh_process(_session_case, scene.name, size, segment_frames, min(total, 10000), 0.0,
+                                 tuple(m for m in marks if m <= 10000))
+    out["big_map"] = _fresh_process(big_map_cost)
     return out
+
+
+def _session_case(scene_name: str, size, segment_frames: int, total: int, shift_m: float, marks) -> list[dict]:
+    from glassnav.evaluation import render_frames, rig_config
+    from glassnav.sim.library import builtin
+
+    rig, segment = render_frames(builtin(scene_name), size, segment_frames)
+    return long_session(GlassCostmap(rig_config(rig)), segment, total, shift_m, marks=marks)
+
+
+def _fresh_process(fn, *args):
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(fn, args)
 
 
 def scale_markdown(result: dict, command: str, machine: str, date: str) -> str:
@@ -115,7 +131,8 @@ def scale_markdown(result: dict, command: str, machine: str, date: str) -> str:
              f"`{result['scene']}` ({result['size']}, radar prior as the mask): `route` shifts each pass "
              f"{result['shift_m']:.1f} m along x, so the robot keeps mapping new corridor; `loop` drives round the "
              "same corridor (glassnav/scale.py explains why it is tiled). Update time: median of the last 500 "
-             "frames; RSS: the whole process (Python, numpy, open3d and the rendered frames included).", "",
+             "frames; RSS: the whole process, each session and the big map in a fresh one (Python, numpy, open3d "
+             "and the rendered frames included).", "",
              "| session | frames | update ms | RSS MB | grid MB | tiles | area of the tiles m^2 |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for kind in ("route", "loop"):
