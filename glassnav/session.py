@@ -470,8 +470,8 @@ class SessionWriter:
 def _depth_units(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
     """uint16 depth in sensor units from uint16 units or float metres; anything else is an InputError."""
     depth = np.asarray(depth)
-    if depth.dtype == np.uint16:
-        return depth
+    if depth.dtype.kind == "u" and depth.dtype.itemsize == 2:  # either byte order
+        return depth.astype(np.uint16, copy=False)
     if depth.dtype.kind != "f":
         raise InputError(f"depth: expected uint16 sensor units or float metres, got {depth.dtype}")
     units = np.rint(np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0) / depth_scale_m)
