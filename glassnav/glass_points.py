@@ -53,13 +53,14 @@ def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, ref
         normal, offset = -normal, -offset
     if math.degrees(math.acos(min(1.0, float(normal @ reference.normal)))) > config.max_tilt_deg:
         return None
-    # Where does the fitted plane cross the radar boresight? It must be near d_r.
+    # d_r must be this plane's: where it crosses the radar boresight, or (a pane turned away from the
+    # radar, whose echo comes from the foot of the perpendicular) its distance from the radar.
     origin, axis = camera_from_radar[:3, 3], reference.normal
     denom = float(normal @ axis)
     if denom <= 1e-6:
         return None
     crossing_m = (offset - float(normal @ origin)) / denom
-    if abs(crossing_m - range_m) > config.plane_consistency_m:
+    if _range_error(normal, offset, origin, axis, range_m) > config.plane_consistency_m:
         return None
     if up_camera is not None:
         horizontal = normal - float(normal @ up_camera) * up_camera
@@ -115,13 +116,20 @@ def _tracked_at_range(planes: tuple[Plane, ...], camera_from_radar: np.ndarray, 
     origin, axis = camera_from_radar[:3, 3], camera_from_radar[:3, :3] @ np.array([0.0, 0.0, 1.0])
     best, best_err = None, config.plane_consistency_m
     for plane in planes:
-        denom = float(plane.normal @ axis)
-        if abs(denom) <= 1e-6:
-            continue
-        err = abs((plane.offset_m - float(plane.normal @ origin)) / denom - range_m)
+        err = _range_error(plane.normal, plane.offset_m, origin, axis, range_m)
         if err <= best_err:
             best, best_err = plane, err
     return best
+
+
+def _range_error(normal: np.ndarray, offset_m: float, origin: np.ndarray, axis: np.ndarray, range_m: float) -> float:
+    """How far d_r is from a plane's range seen from the radar: the nearer of its boresight crossing
+    and its perpendicular distance (a specular pane echoes from the foot of the perpendicular, so a
+    pane turned by phi crosses the boresight at d_r / cos(phi): 0.19 m past d_r at 3 m and 20 deg)."""
+    signed = offset_m - float(normal @ origin)
+    denom = float(normal @ axis)
+    crossing = abs(signed / denom - range_m) if abs(denom) > 1e-6 else math.inf
+    return min(crossing, abs(abs(signed) - range_m))
 
 
 def _split_by_beam(mask: np.ndarray, beam_box_px: tuple[int, int, int, int],
@@ -158,8 +166,8 @@ def _radar_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, 
     rays = pixel_rays(camera, u * step, v * step)
     denom = rays @ plane.normal
     ok = denom > 1e-6
-    scale = plane.offset_m / denom[ok]
-    keep = scale > 0
+    scale = plane.offset_m / denom[ok]  # z of the point (the rays have z = 1)
+    keep = (scale > 0) & (scale <= camera.max_depth_m)  # beyond the camera's reach: a ray grazing the plane
     points = rays[ok][keep] * scale[keep, None]
     seen = depth_m[::step, ::step][v, u][ok][keep]
     if beam_box_px is not None:

@@ -100,6 +100,10 @@ class RadarDetection:
         return self.peaks[0].range_m if self.peaks else None
 
 
+#: Median absolute deviation of Rayleigh noise of unit per-component sigma (that of a Gaussian is 0.674).
+RAYLEIGH_MAD = 0.4485
+
+
 def make_profile(radar: object, config: RadarConfig, background: np.ndarray | None = None,
                  name: str = "radar") -> RangeProfile:
     """Turn one frame into a :class:`RangeProfile` on ``config``'s distances.
@@ -111,7 +115,10 @@ def make_profile(radar: object, config: RadarConfig, background: np.ndarray | No
     sqrt(sweeps) for a static scene. ``background``: an empty-scene amplitude profile (num_points,),
     ideally the mean of many frames, subtracted from the amplitude (not the complex signal, so it
     needs no phase stability) and clipped at 0. The subtracted profile is no longer Rayleigh noise,
-    so its ``noise_sigma`` is measured on the frame before the subtraction. Raises InputError naming
+    so its ``noise_sigma`` is the smaller of the frame's own estimate (right where most bins are
+    noise; too high where static clutter fills the profile, which is what a background is for) and
+    the spread of the frame about the background (MAD; at most 1.5x too high, where the background
+    holds strong clutter and the residual is the noise's in-phase part). Raises InputError naming
     ``name`` for a malformed frame, including an all-zero one (dead sensor or lost frame).
     """
     if isinstance(radar, RangeProfile):
@@ -124,7 +131,9 @@ def make_profile(radar: object, config: RadarConfig, background: np.ndarray | No
     if background is not None:
         bg = _background_of(background, config.num_points)
         if sigma is None:
-            sigma = estimate_noise_sigma(amplitude)
+            residual = amplitude - bg
+            spread = float(np.median(np.abs(residual - np.median(residual)))) / RAYLEIGH_MAD
+            sigma = min(estimate_noise_sigma(amplitude), spread) if spread > 0 else estimate_noise_sigma(amplitude)
         amplitude = np.maximum(amplitude - bg, 0.0)
     return RangeProfile(config.distances_m(), amplitude, sigma)
 

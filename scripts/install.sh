@@ -16,9 +16,14 @@ if command -v dpkg >/dev/null 2>&1 && ! dpkg -s "${sys_pkgs[@]}" >/dev/null 2>&1
 fi
 
 python=${PYTHON:-python3}
-# A CPU build of torch; without the pin pip would fetch a multi-GB CUDA build.
+# torch 2.13.0 unless one is installed. Plain PyPI serves Linux x86_64 a CUDA build of several GB;
+# TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu takes the CPU build from PyTorch's index.
 if ! "$python" -c "import torch" >/dev/null 2>&1; then
-    "$python" -m pip install -q "torch==2.13.0"
+    if [ -n "${TORCH_INDEX_URL:-}" ]; then
+        "$python" -m pip install -q "torch==2.13.0" --index-url "$TORCH_INDEX_URL"
+    else
+        "$python" -m pip install -q "torch==2.13.0"
+    fi
 fi
 if [ -n "$extras" ]; then
     "$python" -m pip install -q -e ".[$extras]"

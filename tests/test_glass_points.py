@@ -68,6 +68,31 @@ def test_frame_plane_is_refused_when_it_disagrees_with_d_r():
     assert result.points_camera[:, 2] == pytest.approx(2.5, abs=1e-5)
 
 
+def test_a_pane_turned_from_the_radar_is_placed_on_its_frame_at_the_perpendicular_range():
+    """A specular pane echoes from the foot of the perpendicular: turned 20 deg at 3.0 m it crosses
+    the boresight at 3.19 m, and the frame's plane was refused (glass 17 cm off the pane)."""
+    yaw = 20.0
+    depth, normal = _tilted_depth(yaw, 3.0 / math.cos(math.radians(yaw)))
+    mask = _mask()
+    depth[mask.astype(bool)] = 0.0
+    result = glass_points(mask, depth, 3.0, CAM, np.eye(4), GlassPointsConfig())
+    assert result.plane.source == "frame"
+    assert np.abs(result.points_camera @ normal - 3.0).max() < 2e-3
+
+
+def test_no_glass_point_lies_beyond_the_camera_range():
+    """A plane 44 deg from the boresight (within max_tilt_deg) seen to the image's edge: rays that
+    graze it used to put glass up to 18 m away."""
+    depth, normal = _tilted_depth(44.0, 2.5)
+    mask = np.zeros((CAM.height, CAM.width), np.uint8)
+    mask[180:300, 20:340] = 1
+    depth[mask.astype(bool)] = 0.0
+    result = glass_points(mask, depth, 2.5, CAM, np.eye(4), GlassPointsConfig())
+    assert result.plane.source == "frame" and len(result.points_camera) > 100
+    assert result.points_camera[:, 2].max() <= CAM.max_depth_m
+    assert np.abs(result.points_camera @ normal - normal[2] * 2.5).max() < 2e-3
+
+
 def test_ransac_ignores_outliers(rng):
     plane_pts = np.c_[rng.uniform(-1, 1, (300, 2)), np.full(300, 2.0)]
     outliers = rng.uniform(-1, 3, (100, 3))

@@ -211,6 +211,20 @@ def test_background_subtraction_removes_a_static_reflector():
     assert profile.amplitude.min() >= 0.0
 
 
+def test_background_in_a_cluttered_scene_keeps_the_noise_estimate_near_the_noise():
+    """25 static reflectors fill the profile: the frame's own median estimate read 21 (the clutter);
+    the spread about the background reads the noise, and a weak pane keeps its SNR."""
+    rng = np.random.default_rng(0)
+    ranges, amps = np.sort(rng.uniform(2.6, 11.5, 25)), rng.uniform(100, 600, 25)
+    background = np.mean([np.abs(synthetic_iq(ranges, amps, RADAR, rng=s).mean(0)) for s in range(100)], axis=0)
+    frame = synthetic_iq(np.r_[ranges, 2.03], np.r_[amps, 300.0], RADAR, rng=1000)
+    true_sigma = SIGMA / math.sqrt(3)
+    assert estimate_noise_sigma(make_profile(frame, RADAR).amplitude) > 10 * true_sigma  # the frame's own estimate
+    det = detect(frame, RADAR, ROBUST, background=background)
+    assert true_sigma <= det.profile.noise_sigma <= 1.5 * true_sigma
+    assert det.range_m == pytest.approx(2.03, abs=0.02) and det.peaks[0].snr_db > 40
+
+
 def test_input_forms_agree():
     iq = synthetic_iq([2.5], [200.0], RADAR, rng=11)
     from_iq = make_profile(iq, RADAR)
