@@ -190,12 +190,12 @@ def test_saturated_radar_finds_no_reflector_so_glass_is_neither_added_nor_releas
 
 
 def test_a_finite_pose_glitch_far_from_the_map_does_not_break_the_map(mapped):
+    """100 km away, the map would need 4e12 cells: the frame is refused and changes nothing."""
     costmap, (rgb, depth, iq, _) = mapped
-    try:
+    before, frames = _snapshot(costmap), costmap.frames
+    with pytest.raises(InputError, match="pose"):
         costmap.update(rgb, depth, iq, (1e5, 1e5, 0.0))
-    except InputError:
-        return  # refused: the map is as it was
-    costmap.grid_map()
+    assert _same(before, _snapshot(costmap)) and costmap.frames == frames
 
 
 def test_a_pose_a_hair_below_a_cell_boundary_is_integrated():

@@ -155,6 +155,33 @@ def test_evaluate_map_takes_the_folder_its_npz_or_its_nav2_yaml(tmp_path):
     assert runs[0]["glass_recall"] > 0.5
 
 
+def test_false_obstacles_count_occupied_cells_away_from_every_real_one():
+    from glassnav.metrics import false_obstacle_share
+
+    assert false_obstacle_share(TRUTH, TRUTH) == 0.0
+    # free in the truth, away from the wall and the pane: 20 x 20 minus the dilated obstacles
+    near = grid(occupied=WALL + [(r, c) for r in range(20) for c in (14, 16)]
+                + [(r, c) for r in (4, 5, 6) for c in range(1, 13)])
+    free_far = int((near.occupancy() == 0).sum())
+    blobs = [(12, 3), (12, 4), (18, 8)]  # three false cells in open space
+    beside = [(r, 14) for r in range(20)]  # the wall drawn a cell to the side: within the tolerance
+    assert false_obstacle_share(TRUTH, grid(occupied=WALL + blobs + beside, glass=PANE)) == pytest.approx(3 / free_far)
+    assert false_obstacle_share(TRUTH, grid(occupied=WALL + beside, glass=PANE), tolerance_cells=0) == pytest.approx(
+        20 / int((TRUTH.occupancy() == 0).sum()))
+    seen = np.zeros((20, 20), bool)
+    seen[10:20, 0:10] = True  # only the cells the map observed count: 100, all free and far in the truth
+    assert false_obstacle_share(TRUTH, grid(occupied=blobs, free=seen)) == pytest.approx(3 / 100)
+
+
+def test_a_gap_is_only_a_glass_cell_the_map_calls_free_not_an_unknown_one():
+    from glassnav.metrics import glass_free_share
+
+    unknown_pane = np.ones((20, 20), bool)
+    unknown_pane[5, 2:12] = False  # never observed: unknown, which a planner does not drive through as free
+    assert glass_free_share(TRUTH, grid(occupied=WALL, free=unknown_pane)) == 0.0
+    assert glass_free_share(TRUTH, grid(occupied=WALL)) == 1.0
+
+
 def test_a_pane_held_beside_its_cells_leaves_no_gap_with_a_tolerance():
     from glassnav.metrics import glass_free_share
 

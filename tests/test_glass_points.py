@@ -80,6 +80,21 @@ def test_a_pane_turned_from_the_radar_is_placed_on_its_frame_at_the_perpendicula
     assert np.abs(result.points_camera @ normal - 3.0).max() < 2e-3
 
 
+def test_the_radar_range_is_measured_from_the_radar_not_the_camera():
+    """The radar 0.3 m ahead of the camera: the plane the camera sees 2.5 m away along the axis is
+    2.2 m from the radar, which is the d_r it reports."""
+    depth, normal = _tilted_depth(20.0, 2.5)
+    mask = _mask()
+    depth[mask.astype(bool)] = 0.0
+    camera_from_radar = np.eye(4)
+    camera_from_radar[2, 3] = 0.3
+    result = glass_points(mask, depth, 2.2, CAM, camera_from_radar, GlassPointsConfig())
+    assert result.plane.source == "frame"
+    assert np.abs(result.points_camera @ normal - normal[2] * 2.5).max() < 2e-3
+    far = glass_points(mask, depth, 2.5, CAM, camera_from_radar, GlassPointsConfig())  # 0.3 m off: refused
+    assert far.plane.source == "boresight"
+
+
 def test_no_glass_point_lies_beyond_the_camera_range():
     """A plane 44 deg from the boresight (within max_tilt_deg) seen to the image's edge: rays that
     graze it used to put glass up to 18 m away."""

@@ -39,6 +39,25 @@ def test_a_ray_clears_free_cells_marks_its_end_and_spares_glass():
     assert m.log_odds[r, c] == 0.0  # no miss was applied to the glass cell
 
 
+def test_glass_points_outside_the_height_band_are_not_obstacles():
+    grid = OccupancyGrid(CFG, glass=True)
+    floor, ceiling, pane = [2.02, 0.02, 0.01], [3.02, 0.02, 2.5], [2.52, 0.02, 0.5]  # band 0.05 .. 1.80 m
+    grid.integrate(_scan(4.02), np.array([floor, ceiling, pane]), None)
+    m = grid.to_map()
+    held = {x: float(m.glass[tuple(m.cell_of(np.array([[x, 0.02]]))[0])]) for x in (2.02, 2.52, 3.02)}
+    assert held == {2.02: 0.0, 2.52: pytest.approx(CFG.glass_hit), 3.02: 0.0}
+
+
+def test_a_ray_clears_every_cell_it_crosses():
+    grid = OccupancyGrid(CFG, glass=False)
+    grid.integrate(_scan(3.02), np.zeros((0, 3)), None)
+    m = grid.to_map()
+    row = m.cell_of(np.array([[1.0, 0.02]]))[0, 0]
+    c0, c1 = m.cell_of(np.array([[0.02, 0.02], [3.02, 0.02]]))[:, 1]
+    assert np.allclose(m.log_odds[row, c0:c1], CFG.miss) and m.log_odds[row, c1] == pytest.approx(CFG.hit)
+    assert c1 - c0 == 60  # 3 m of 5 cm cells, none skipped
+
+
 def test_without_glass_handling_the_pane_is_cleared():
     grid = OccupancyGrid(CFG, glass=False)
     grid.integrate(_scan(4.02), _pane(), None)
@@ -64,8 +83,11 @@ def test_log_odds_follow_octomap_updates_and_clamp():
 def test_free_end_clears_without_marking():
     grid = OccupancyGrid(CFG, glass=False)
     grid.integrate(_scan(1.02, hit=False), np.zeros((0, 3)), None)
-    assert _state(grid, 1.02) == UNKNOWN or grid.to_map().log_odds.max() <= 0
-    assert grid.to_map().log_odds.max() <= 0
+    m = grid.to_map()
+    assert m.log_odds.max() <= 0  # nothing marked, not even the ray's end
+    r, c = m.cell_of(np.array([[0.52, 0.02]]))[0]
+    assert m.log_odds[r, c] == pytest.approx(CFG.miss)  # the cells on the way are cleared
+    assert (m.log_odds < 0).sum() >= 18  # about 1 m of 5 cm cells
 
 
 def _beam(ranges):

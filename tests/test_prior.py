@@ -58,9 +58,11 @@ def test_nan_depth_is_no_depth_and_no_reflector_gives_an_empty_mask():
 
 
 def test_tau_sets_the_disagreement_margin():
-    depth = np.full((480, 640), 3.2, np.float32)
-    assert radar_prior(depth, 3.0, CAM, np.eye(4), PriorConfig(tau_m=0.1), BEAM).sum() > 0
-    assert radar_prior(depth, 3.0, CAM, np.eye(4), PriorConfig(tau_m=0.3), BEAM).sum() == 0
+    depth = np.full((480, 640), 3.2, np.float32)  # 0.2 m past d_r everywhere
+    for tau, marked in ((0.1, True), (0.15, True), (0.25, False), (0.3, False)):
+        for step in (None, 0.1):  # with and without the surface step (no surface at d_r to step along)
+            prior = radar_prior(depth, 3.0, CAM, np.eye(4), PriorConfig(tau_m=tau, surface_step_rel=step), BEAM)
+            assert prior.any() == marked, (tau, step)
 
 
 def test_surface_step_drops_the_reflector_seen_farther_along_but_keeps_what_is_behind_a_pane():
