@@ -222,3 +222,28 @@ def test_a_pane_far_from_the_world_origin_is_tracked_as_one_near_it():
         assert far == [pytest.approx(v, abs=0.005) for v in near]
         assert abs(far_err) < 0.01 and abs(far_err - near_err) < 0.002
     assert near == [pytest.approx(0.0, abs=0.01), pytest.approx(1.0, abs=0.01)]
+
+
+def test_a_pane_is_released_only_by_consecutive_frames_seeing_past_it():
+    """A radar that sees the pane again in between resets the count: a flicker never opens a door."""
+    rng = np.random.default_rng(4)
+    tracker = run_frames(GlassPlaneTracker(), rng, 4, radar_sigma=0.005)
+    (track,) = tracker.confirmed()
+    open_door, closed = beam(SENSOR, CENTRE, [6.5]), beam(SENSOR, CENTRE, [3.0, 6.5])
+    for _ in range(3 * tracker.config.release_frames):
+        for radar in [open_door] * (tracker.config.release_frames - 1) + [closed]:
+            tracker.update([], None, radar)  # no view: no misses, only the radar speaks
+    assert tracker.confirmed() == [track] and track.radar_past == 0
+    for _ in range(tracker.config.release_frames):
+        tracker.update([], None, open_door)
+    assert track.status == "released"
+
+
+def test_a_measurement_of_part_of_a_pane_never_shrinks_its_extent(rng):
+    tracker = run_frames(GlassPlaneTracker(), rng, 4)
+    (track,) = tracker.confirmed()
+    full = track.extent.copy()
+    part = pane_points(rng, centre=CENTRE + 0.5 * T, width=0.8)  # the right 0.8 m of the 2 m pane
+    tracker.update(measure_planes(part, SENSOR, tracker.config), VIEW)
+    assert track.extent[0] <= full[0] + 0.02 and track.extent[1] >= full[1] - 0.02
+    assert track.extent[1] - track.extent[0] >= full[1] - full[0] - 0.04
