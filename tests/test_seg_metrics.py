@@ -105,3 +105,21 @@ def test_empty_accumulator_and_shape_check():
 
 def test_every_reported_metric_is_defined():
     assert set(DEFINITIONS) == {"iou", "miou", "mae", "f1", "fbeta", "ber", "ber_x100"}
+
+
+def test_threshold_beta2_and_a_single_image():
+    """prob 0.5 is glass at threshold 0.5 (>=), not at 0.6; beta^2 weights precision; an (H, W)
+    image counts as a batch of one."""
+    prob = torch.tensor([[0.5, 0.5], [0.0, 0.0]])
+    gt = torch.tensor([[1.0, 0.0], [0.0, 1.0]])  # one hit, one false glass, one miss
+    at_half, at_six = SegMetrics(threshold=0.5), SegMetrics(threshold=0.6)
+    at_half.update(prob, gt)  # the (H, W) form: one image, not two of a row each
+    at_six.update(prob[None], gt[None])
+    assert at_half.compute()["iou"] == pytest.approx(1 / 3) and at_half.compute()["miou"] == pytest.approx(1 / 3)
+    assert at_six.compute()["iou"] == 0.0
+    gt = gt.reshape(1, 4)
+    skewed = torch.tensor([[0.9, 0.0, 0.0, 0.0]])  # precision 1, recall 1/2
+    for beta2, expected in ((0.3, 1.3 * 0.5 / (0.3 + 0.5)), (1.0, 2 * 0.5 / 1.5)):
+        m = SegMetrics(beta2=beta2)
+        m.update(skewed, gt)
+        assert m.compute()["fbeta"] == pytest.approx(expected)
