@@ -166,3 +166,22 @@ def test_guessed_glass_needs_a_second_frame_and_a_cell_takes_its_strongest_point
     grid.integrate(_scan(4.02), two[:1], None, glass_weight=np.array([0.5]))
     assert grid.to_map().glass[r, c] == pytest.approx(CFG.glass_hit)
     assert _state(grid, 2.02) == OCCUPIED
+
+
+def test_a_wide_pane_is_released_only_around_the_radars_specular_point():
+    """A 1 m pane at x = 2 m facing the radar (per-point normals towards the sensor, as the tracker
+    gives them): an opened door releases the cells within release_lateral_m of the point the radar
+    sees, and the rest of the pane, which the radar says nothing about, stays held."""
+    grid = OccupancyGrid(CFG, glass=True)
+    ys = np.arange(-0.48, 0.53, 0.05)
+    pane = np.column_stack([np.full(len(ys), 2.02), ys, np.full(len(ys), 0.5)])
+    towards_sensor = np.tile([-1.0, 0.0], (len(ys), 1))
+    for _ in range(5):
+        grid.integrate(_scan(4.02), pane, None, glass_normal_xy=towards_sensor)
+    for _ in range(20):
+        grid.integrate(_scan(4.02), np.zeros((0, 3)), _beam([4.0]))
+    m = grid.to_map()
+    held = {round(float(y), 2): bool(m.glass_mask()[tuple(m.cell_of(np.array([[2.02, y]]))[0])]) for y in ys}
+    released = {y for y, h in held.items() if not h}
+    assert released and all(abs(y - 0.02) <= CFG.release_lateral_m + 0.05 for y in released)
+    assert held[-0.48] and held[0.52]  # far from the specular point: kept
