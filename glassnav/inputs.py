@@ -32,6 +32,11 @@ def check_rgb(rgb: object, camera: CameraConfig) -> np.ndarray:
     return rgb
 
 
+def is_uint16(dtype: np.dtype) -> bool:
+    """16-bit unsigned in either byte order (a ROS image with is_bigendian = 1 gives '>u2')."""
+    return dtype.kind == "u" and dtype.itemsize == 2
+
+
 def depth_to_metres(depth: object, camera: CameraConfig) -> tuple[np.ndarray, int]:
     """Depth along camera z -> float32 (H, W) metres with 0 = no depth, and the count of non-finite pixels.
 
@@ -43,7 +48,7 @@ def depth_to_metres(depth: object, camera: CameraConfig) -> tuple[np.ndarray, in
     if depth.ndim != 2:
         raise InputError(f"depth: expected shape (H, W), got {depth.shape}")
     _check_size(depth.shape, camera, "depth")
-    if depth.dtype.kind == "u" and depth.dtype.itemsize == 2:  # either byte order (ROS is_bigendian)
+    if is_uint16(depth.dtype):
         return depth.astype(np.float32) * np.float32(camera.depth_scale_m), 0
     if not (depth.dtype.kind == "f" and depth.dtype.itemsize in (4, 8)):
         raise InputError(f"depth: expected uint16 sensor units or float32/float64 metres, got dtype {depth.dtype}")

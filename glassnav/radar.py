@@ -130,11 +130,12 @@ def make_profile(radar: object, config: RadarConfig, background: np.ndarray | No
         amplitude, sigma = _amplitude_of(radar, config.num_points, name), None
     if background is not None:
         bg = _background_of(background, config.num_points)
+        residual = amplitude - bg
         if sigma is None:
-            residual = amplitude - bg
+            own = estimate_noise_sigma(amplitude)
             spread = float(np.median(np.abs(residual - np.median(residual)))) / RAYLEIGH_MAD
-            sigma = min(estimate_noise_sigma(amplitude), spread) if spread > 0 else estimate_noise_sigma(amplitude)
-        amplitude = np.maximum(amplitude - bg, 0.0)
+            sigma = min(own, spread) if spread > 0 else own
+        amplitude = np.maximum(residual, 0.0)
     return RangeProfile(config.distances_m(), amplitude, sigma)
 
 

@@ -91,12 +91,12 @@ def big_map_cost(side_m: float = 200.0, resolution_m: float = 0.05) -> dict:
 
 
 def bench_scale(total: int = 20000, segment_frames: int = 60, size: tuple[int, int] = (320, 240)) -> dict:
-    from glassnav.evaluation import render_frames
     from glassnav.sim.library import builtin
+    from glassnav.sim.simulate import poses
 
     scene = builtin("glass_door_corridor")
-    _, segment = render_frames(scene, size, segment_frames)
-    xs = [f.world_from_base[0, 3] for f in segment]
+    segment = poses(scene, segment_frames)  # the poses each case renders (render_frames) in its own process
+    xs = [pose[0, 3] for pose in segment]
     shift_m = float(max(xs) - min(xs)) + 6.0  # past what one pass maps, so each pass adds new area
     marks = tuple(m for m in CHECKPOINTS if m <= total)
     out = {"scene": scene.name, "segment_frames": len(segment), "size": f"{size[0]}x{size[1]}", "shift_m": shift_m,

@@ -30,6 +30,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
+from glassnav.inputs import is_uint16
 
 log = logging.getLogger("glassnav")
 
@@ -470,7 +471,7 @@ class SessionWriter:
 def _depth_units(depth: np.ndarray, depth_scale_m: float) -> np.ndarray:
     """uint16 depth in sensor units from uint16 units or float metres; anything else is an InputError."""
     depth = np.asarray(depth)
-    if depth.dtype.kind == "u" and depth.dtype.itemsize == 2:  # either byte order
+    if is_uint16(depth.dtype):
         return depth.astype(np.uint16, copy=False)
     if depth.dtype.kind != "f":
         raise InputError(f"depth: expected uint16 sensor units or float metres, got {depth.dtype}")

@@ -69,14 +69,15 @@ def load_state(costmap, path) -> dict:
 
 def read_extra(path) -> dict:
     """The ``extra`` saved in the checkpoint at ``path``, restoring nothing (CheckpointError if unreadable)."""
-    return _read(Path(path))[1]["extra"]
+    return _read(Path(path), maps=False)[1]["extra"]
 
 
-def _read(path: Path) -> tuple[dict, dict]:
-    """(arrays, meta) of a checkpoint file, its format and metadata checked."""
+def _read(path: Path, maps: bool = True) -> tuple[dict, dict]:
+    """(arrays, meta) of a checkpoint file, its format and metadata checked; ``maps=False`` reads the
+    metadata alone (the map arrays, which can be hundreds of MB, stay on disk)."""
     try:
         with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
+            arrays = {k: data[k] for k in (data.files if maps else ["meta"])}
         meta = json.loads(arrays.pop("meta").tobytes().decode())
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path}: not a readable glassnav checkpoint ({exc})") from None

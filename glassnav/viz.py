@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -73,6 +73,21 @@ class NullVisualizer:
         self.close()
 
 
+class _Frame(NamedTuple):
+    """One log_frame call's arguments, kept for close() when it was throttled."""
+
+    index: int
+    rgb: Any
+    depth_m: Any
+    result: Any
+    config: Any
+    stamp_ns: int | None
+    glass_map: Any
+    depth_only_map: Any
+    tracks: Any
+    voxels: Any
+
+
 class RerunVisualizer:
     """Logs glassnav frames to rerun: a spawned viewer (``spawn=True``) and/or an ``.rrd`` file.
 
@@ -128,7 +143,7 @@ class RerunVisualizer:
         last logged state in the viewer; an empty ``tracks`` clears the planes. ``close()`` logs the
         last frame in full, maps included, if it was throttled or its maps were not due.
         """
-        args = (index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels)
+        frame = _Frame(index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels)
         world_from_base = np.asarray(result.world_from_base, dtype=np.float64)
         position = world_from_base[:3, 3].copy()
         # Standing still adds nothing: keeps the strip, re-sent every frame, short on long runs.
@@ -144,15 +159,15 @@ class RerunVisualizer:
             if logged_maps:
                 self._set_time(index, stamp_ns)
                 self._log_maps(glass_map, depth_only_map)
-            self._last = (args, False, logged_maps)
+            self._last = (frame, False, logged_maps)
             return False
         self._last_logged_s = now
         self._skipped_in_row = 0
-        self._log_full(args, maps=self.frames_logged % self.maps_every_logged == 0)
+        self._log_full(frame, maps=self.frames_logged % self.maps_every_logged == 0)
         return True
 
-    def _log_full(self, args, maps: bool) -> None:
-        index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels = args
+    def _log_full(self, frame: "_Frame", maps: bool) -> None:
+        index, rgb, depth_m, result, config, stamp_ns, glass_map, depth_only_map, tracks, voxels = frame
         world_from_base = np.asarray(result.world_from_base, dtype=np.float64)
         if not self._static_done:
             self._log_static(config)
@@ -166,7 +181,7 @@ class RerunVisualizer:
         if maps:
             self._log_maps(glass_map, depth_only_map)
         self.frames_logged += 1
-        self._last = (args, True, maps)
+        self._last = (frame, True, maps)
 
     def close(self) -> None:
         """Log the last frame in full if it was not (throttled, or its maps not due), so the viewer
@@ -174,12 +189,12 @@ class RerunVisualizer:
         complete afterwards)."""
         if not self._closed:
             if self._last is not None:
-                args, frame_logged, maps_logged = self._last
+                frame, frame_logged, maps_logged = self._last
                 if not frame_logged:
-                    self._log_full(args, maps=True)
+                    self._log_full(frame, maps=True)
                 elif not maps_logged:
-                    self._set_time(args[0], args[5])
-                    self._log_maps(args[6], args[7])
+                    self._set_time(frame.index, frame.stamp_ns)
+                    self._log_maps(frame.glass_map, frame.depth_only_map)
                 self._last = None
             self.rec.flush()
             self.rec.disconnect()

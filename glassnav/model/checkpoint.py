@@ -180,10 +180,8 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
     given. Any mismatch raises ModelError naming the missing and unexpected keys.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ModelError(f"{path}: no such model file")
+    state = read_state_dict(path)
     if path.suffix == ".safetensors":
-        state = _read_safetensors(path)
         card = _find_card(path)
         if card is not None and "architecture" in card:
             if variant is not None and variant in list_models():
@@ -195,8 +193,6 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
             load_state_dict_strict(model, state, path)
             model.default_card = card
             return model.eval()
-    else:
-        state = _unwrap(_torch_load(path), path)
     return model_from_state_dict(state, variant, source=path)
 
 
