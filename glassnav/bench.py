@@ -395,7 +395,7 @@ def run(out: str | None, frames: int, repeats: int, what: str = "all", scenes: l
     if what in ("all", "tracking"):
         texts.append(tracking_markdown(bench_tracking(frames=frames, repeats=repeats), command))
     if what in ("all", "render"):
-        texts.append(render_markdown(bench_render(), command))
+        texts.append(render_markdown(bench_render(frames=frames), command))
     if out:
         for text in texts:
             _write_section(Path(out), text)

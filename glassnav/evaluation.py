@@ -288,7 +288,9 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
     scene = resolve(str(scene_path))
     rig = Rig.for_scene(scene, size)
     config = rig_config(rig)
-    config = dataclasses.replace(config, grid=dataclasses.replace(config.grid, resolution_m=grid.resolution_m))
+    used_grid, config_from = _replay_grid_config(path)
+    config = dataclasses.replace(config, grid=dataclasses.replace(used_grid or config.grid,
+                                                                  resolution_m=grid.resolution_m))
     truth = ground_truth_map(scene, config.grid)
     camera, cams, source = config.camera, [p @ rig.base_from_camera for p in poses(scene)], "scene trajectory"
     session = _replayed_session(result if result.is_dir() else result.parent)
@@ -298,7 +300,30 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
             camera, source = session.camera, f"session {session.root}"
             cams = [p @ session.base_from_camera for p in world_from_base]
     visible = visible_cells(truth, cams, camera, config.grid.obstacle_max_range_m)
-    return {"map": str(path), "scene": scene.name, "poses_from": source, **map_metrics(truth, grid, visible)}
+    return {"map": str(path), "scene": scene.name, "poses_from": source, "grid_config_from": config_from,
+            **map_metrics(truth, grid, visible)}
+
+
+def _replay_grid_config(path: Path) -> tuple[GridConfig | None, str]:
+    """The grid config a map was built with: stored in the ``.npz``, else the replay's ``config.json``
+    beside the map; the height band and obstacle range of the truth and of the observable cells follow it.
+    (None, "defaults") when neither holds one."""
+    from glassnav.exports import read_npz_config
+
+    stored, source = None, "defaults"
+    if path.suffix == ".npz":
+        stored, source = read_npz_config(path), str(path)
+    if stored is None and (path.parent / "config.json").is_file():
+        source = str(path.parent / "config.json")
+        try:
+            stored = json.loads((path.parent / "config.json").read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{source}: cannot read the replay's config: {exc}") from None
+    if stored is None:
+        return None, "defaults"
+    if not isinstance(stored, dict):
+        raise InputError(f"{source}: expected a JSON object holding the replay's config")
+    return GlassnavConfig.from_dict(stored).grid, source
 
 
 def _grid_of_nav2(nav2, path: Path) -> GridMap:
@@ -341,4 +366,5 @@ def run(args) -> int:
         print(f"{key:16s} {metrics[key]:.3f}")
     print(f"cells: {metrics['observable_cells']} observable, {metrics['glass_cells']} glass, "
           f"{metrics['opaque_cells']} opaque (observable from the {metrics['poses_from']})")
+    print(f"grid config (height band, obstacle range): {metrics['grid_config_from']}")
     return 0

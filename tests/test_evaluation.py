@@ -155,6 +155,35 @@ def test_evaluate_map_takes_the_folder_its_npz_or_its_nav2_yaml(tmp_path):
     assert runs[0]["glass_recall"] > 0.5
 
 
+def test_evaluate_map_scores_with_the_grid_config_the_map_was_built_with(tmp_path):
+    """A replay with a shorter obstacle range observes fewer cells; scored with the default range, the
+    cells it could not see would count against it."""
+    import dataclasses
+    import json
+
+    from glassnav.replay import replay
+    from glassnav.sim.library import builtin
+    from glassnav.sim.simulate import simulate_session
+
+    session = simulate_session(builtin("pane_room"), tmp_path / "s", size=(160, 120), max_frames=6)
+    base = GlassnavConfig(model=ModelConfig(path="none"))
+    short = dataclasses.replace(base, grid=dataclasses.replace(base.grid, obstacle_max_range_m=2.0))
+    replay(session, tmp_path / "out", config=short, progress=False)
+    by_dir, by_yaml = evaluate_map(tmp_path / "out", "pane_room"), evaluate_map(tmp_path / "out" / "map.yaml", "pane_room")
+    assert by_dir["grid_config_from"] == str(tmp_path / "out" / "map.npz")
+    assert by_yaml["grid_config_from"] == str(tmp_path / "out" / "config.json")
+    assert by_yaml["observable_cells"] == by_dir["observable_cells"]
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "map.npz").write_bytes((tmp_path / "out" / "map.npz").read_bytes())
+    config = json.loads((tmp_path / "out" / "config.json").read_text())
+    from glassnav.exports import load_map
+    save_npz(load_map(bare / "map.npz"), bare / "map.npz")  # the same cells, no config stored
+    default = evaluate_map(bare, "pane_room")
+    assert default["grid_config_from"] == "defaults" and config["grid"]["obstacle_max_range_m"] == 2.0
+    assert by_dir["observable_cells"] < default["observable_cells"]
+
+
 def test_false_obstacles_count_occupied_cells_away_from_every_real_one():
     from glassnav.metrics import false_obstacle_share
 
