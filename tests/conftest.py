@@ -29,3 +29,16 @@ def small_camera() -> CameraConfig:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """One torch thread for a module of tiny-input model tests: they gain nothing from intra-op threads,
+    and on a shared 2-core machine OpenMP threads that spin against other processes make the suite
+    several times slower."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -17,12 +17,7 @@ from glassnav.model.keys import (detect_scheme, hf4_to_hf5, hf4_to_nvlabs, hf5_k
 from tests.test_model import inputs, randomize_, read_tsv, reference_file
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _shape(text: str) -> tuple[int, ...]:
@@ -87,6 +82,21 @@ def test_nvlabs_remap_round_trips(b2_hf4):
     assert hf4_to_nvlabs(back).keys() == nv.keys()
 
 
+def test_nvlabs_remap_refuses_what_it_cannot_name(b2_hf4):
+    nv = hf4_to_nvlabs(b2_hf4)
+    stray = {**nv, "block1.0.attn.bogus.weight": torch.zeros(1)}
+    with pytest.raises(ModelError, match="1 key.*not NVlabs MiT keys.*block1.0.attn.bogus.weight"):
+        nvlabs_to_hf4(stray)
+    loose = nvlabs_to_hf4(stray, strict=False)  # kept as is, so the loader lists it as unexpected
+    assert "block1.0.attn.bogus.weight" in loose and len(loose) == len(b2_hf4) + 1
+    lone_key = {k: v for k, v in b2_hf4.items() if k != "encoder.block.0.0.attention.self.value.weight"}
+    with pytest.raises(ModelError, match="pairs to fuse into attn.kv.*block1.0.attn.kv.weight"):
+        hf4_to_nvlabs(lone_key)
+    with pytest.raises(ModelError, match="1 key.*not encoder keys.*decode_head.x"):
+        hf4_to_nvlabs({**b2_hf4, "decode_head.x": torch.zeros(1)})
+    assert "decode_head.x" in hf4_to_nvlabs({**b2_hf4, "decode_head.x": torch.zeros(1)}, strict=False)
+
+
 def test_scheme_detection(b2_hf4):
     hf5 = hf4_to_hf5(b2_hf4)
     nv = hf4_to_nvlabs(b2_hf4)
@@ -124,7 +134,7 @@ def test_original_pt_loads_with_identical_logits(tmp_path, reference_b0, wrap):
     loaded = load_model(path)
     assert isinstance(loaded, GlassFormer) and not loaded.training
     assert loaded.default_card["variant"] == "glassformer_b0"
-    assert loaded.default_card["rgb_order"] == "bgr" and loaded.default_card["input_size"] == [402, 402]
+    assert loaded.default_card["rgb_order"] == "rgb" and loaded.default_card["input_size"] == [402, 402]
     assert torch.equal(_logits(loaded), _logits(reference_b0))
 
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from glassnav.config import PriorConfig
 from glassnav.sim import library
@@ -148,3 +149,11 @@ def test_beam_errors_split_every_glass_pixel_between_beam_and_outside(tmp_path):
     # a lighting the dataset does not hold keeps no frame
     assert _example("beam_errors").main([str(root), "--split", "train", "--subset", "dark",
                                          "--model", f"gf={tmp_path / 'gf.safetensors'}", "--threads", "1"]) == []
+
+
+def test_against_transformers_matches_its_segformer():
+    """Runs where transformers is installed (not a glassnav dependency); skipped elsewhere."""
+    pytest.importorskip("transformers")
+    rows = _example("against_transformers").compare("b0", [(1, 3, 64, 96)])
+    assert rows[0]["variant"] == "segformer_hf_b0"
+    assert rows[0]["max_abs_diff"] <= 1e-5 * rows[0]["max_abs_logit"]

@@ -293,11 +293,24 @@ def test_malformed_npz_raises_map_file_error(tmp_path):
              "shape": {**good, "glass": np.zeros((4, 5), np.float32)},
              "observed_dtype": {**good, "observed": np.ones((5, 4), np.uint8)},
              "origin": {**good, "origin_xy_m": np.array([1.0, 2.0, 3.0])},
-             "resolution": {**good, "resolution_m": np.array(-0.05)}}
+             "resolution": {**good, "resolution_m": np.array(-0.05)},
+             "version": {**good, "format_version": np.array(ex.NPZ_FORMAT_VERSION + 1)},
+             "log_odds_int": {**good, "log_odds": np.zeros((5, 4), np.int8)},
+             "scalar_nan": {**good, "glass_threshold": np.array(np.nan)}}
+    what = {"missing": "missing array", "shape": "glass must be float with shape", "observed_dtype": "observed must be bool",
+            "origin": "origin_xy_m must be 2 finite", "resolution": "resolution_m must be positive",
+            "version": "newer than this glassnav reads", "log_odds_int": "log_odds must be a 2D float",
+            "scalar_nan": "glass_threshold must be a finite float"}
     for name, arrays in cases.items():
         np.savez(tmp_path / f"{name}.npz", **arrays)
-        with pytest.raises(MapFileError):
+        with pytest.raises(MapFileError, match=what[name]):
             ex.load_npz(tmp_path / f"{name}.npz")
+    np.savez(tmp_path / "config_list.npz", **good, config_json=np.array(["{}"]))
+    np.savez(tmp_path / "config_text.npz", **good, config_json=np.array("{not json"))
+    with pytest.raises(MapFileError, match="config_json must be a 0-d unicode array"):
+        ex.read_npz_config(tmp_path / "config_list.npz")
+    with pytest.raises(MapFileError, match="config_json is not valid JSON"):
+        ex.read_npz_config(tmp_path / "config_text.npz")
     np.savez(tmp_path / "pickled.npz", **{**good, "log_odds": np.array([None, 1], dtype=object)},
              allow_pickle=True)
     (tmp_path / "garbage.npz").write_bytes(b"not a zip at all")
@@ -325,6 +338,14 @@ def test_malformed_npz_raises_map_file_error(tmp_path):
      "occupied_thresh"),
     ("image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\n"
      "free_thresh: 0.2\n", "gone.pgm"),
+    ("image: m.pgm\nresolution: 0\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.2\n",
+     "'resolution' must be positive"),
+    ("image: m.pgm\nresolution: fine\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\n"
+     "free_thresh: 0.2\n", "'resolution' must be a finite number, got 'fine'"),
+    ("image: m.pgm\nresolution: .nan\norigin: [0, 0, 0]\nnegate: 0\noccupied_thresh: 0.65\n"
+     "free_thresh: 0.2\n", "'resolution' must be a finite number"),
+    ("image: m.pgm\nresolution: 0.05\norigin: [0, true, 0]\nnegate: 0\noccupied_thresh: 0.65\n"
+     "free_thresh: 0.2\n", "'origin' must be a finite number"),
 ])
 def test_malformed_yaml_raises_map_file_error(tmp_path, yaml_text, what):
     (tmp_path / "m.pgm").write_bytes(b"P5\n1 1\n255\n\x00")
@@ -333,6 +354,25 @@ def test_malformed_yaml_raises_map_file_error(tmp_path, yaml_text, what):
     with pytest.raises(MapFileError, match=what) as info:
         ex.read_nav2_map(path)
     assert "m.yaml" in str(info.value) or "gone.pgm" in str(info.value)
+
+
+def test_map_yaml_that_is_not_text_or_not_a_file_raises_map_file_error(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_bytes(b"image: m.pgm\n\xff\xfe resolution: 0.05\n")
+    with pytest.raises(MapFileError, match="m.yaml: map YAML is not UTF-8"):
+        ex.read_nav2_map(path)
+    (tmp_path / "dir.yaml").mkdir()
+    with pytest.raises(MapFileError, match="dir.yaml: cannot read map YAML"):
+        ex.read_nav2_map(tmp_path / "dir.yaml")
+
+
+def test_map_yaml_reads_yaml_1_2_floats(tmp_path):
+    """PyYAML (YAML 1.1) reads ``5e-2`` as a string; map_server's parser takes it as 0.05."""
+    ex.write_nav2_map(make_grid(), tmp_path / "m.yaml")
+    text = (tmp_path / "m.yaml").read_text()
+    lines = [("resolution: 5e-2" if line.startswith("resolution:") else line) for line in text.splitlines()]
+    (tmp_path / "m.yaml").write_text("\n".join(lines) + "\n")
+    assert ex.read_nav2_map(tmp_path / "m.yaml").resolution_m == 0.05
 
 
 @pytest.mark.parametrize("image_bytes, what", [
@@ -372,6 +412,12 @@ def test_bad_arguments_raise_input_error(tmp_path):
     with pytest.raises(InputError):
         ex.write_nav2_map(dataclasses.replace(grid, glass=np.zeros((2, 2), np.float32)),
                           tmp_path / "z.yaml")
+    for field, value, what in [("log_odds", np.zeros((0, 4), np.float32), "non-empty 2D"),
+                               ("observed", np.ones((5, 4), np.uint8), "observed must be bool"),
+                               ("log_odds", np.zeros((5, 4), np.int16), "log_odds must be a float"),
+                               ("origin_xy_m", (0.0, np.inf), "origin_xy_m must be 2 finite")]:
+        with pytest.raises(InputError, match=what):
+            ex.write_nav2_map(dataclasses.replace(grid, **{field: value}), tmp_path / "z.yaml")
     assert not (tmp_path / "z.yaml").exists()
 
 

@@ -64,14 +64,7 @@ def assert_gradient_everywhere(model: torch.nn.Module) -> None:
     assert key_bias and max(key_bias) < 1e-5
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny inputs gain nothing from intra-op threads, and on a shared 2-core machine OpenMP threads that
-    spin against other processes make the suite several times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 SMALL = [n for n in list_models() if "_b0" in n]
@@ -79,7 +72,7 @@ LARGE = [n for n in list_models() if "_b0" not in n]
 
 
 def test_registry_lists_every_factory():
-    expected = {f"{p}_b{i}" for p in ("glassformer", "segformer_rgb") for i in range(6)}
+    expected = {f"{p}_b{i}" for p in ("glassformer", "segformer_rgb", "segformer_hf") for i in range(6)}
     expected |= {"glassformer_b0_fast", "segformer_rgb_b0_fast"}
     assert set(list_models()) == expected
     assert list_models("segformer_rgb_*_fast") == ["segformer_rgb_b0_fast"]
@@ -175,8 +168,9 @@ def test_default_cards():
         assert card["mean"] is None and card["std"] is None
         if name.endswith("_fast"):
             assert (card["input_size"], card["rgb_order"], model.decoder_width) == ([192, 256], "rgb", 128)
-        else:
-            assert (card["input_size"], card["rgb_order"], model.decoder_width) == ([402, 402], "bgr", 256)
+        else:  # the original weights were trained on RGB at 402 x 402
+            width = 768 if name.startswith("segformer_hf_") and name[-2:] not in ("b0", "b1") else 256
+            assert (card["input_size"], card["rgb_order"], model.decoder_width) == ([402, 402], "rgb", width)
     # cards are independent copies
     a, b = create_model("glassformer_b0_fast"), create_model("glassformer_b0_fast")
     a.default_card["input_size"][0] = 1
@@ -312,9 +306,11 @@ def test_inputs_are_checked():
     with pytest.raises(InputError, match="float"):
         model((rgb * 255).to(torch.uint8), mask)
     with pytest.raises(InputError, match="radar_mask"):
-        model(rgb, mask[:1])
+        model(rgb, torch.cat([mask, mask[:1]]))
     with pytest.raises(InputError, match="radar_mask"):
         model(rgb, mask[:, 0])
+    with torch.inference_mode():  # one mask for the whole batch broadcasts, as in the original
+        assert torch.equal(model(rgb, mask[:1]), model(rgb, mask[:1].expand(2, -1, -1, -1)))
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the classic exporter, as glassnav.segmenter uses

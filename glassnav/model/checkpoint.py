@@ -31,7 +31,8 @@ from torch import nn
 
 from glassnav.errors import ModelError
 from glassnav.model.glassformer import build_from_architecture, create_model, list_models
-from glassnav.model.keys import listing, detect_scheme, encoder_state_dict, model_state_dict
+from glassnav.model.keys import (detect_scheme, encoder_state_dict, hf_segmentation_state_dict, is_hf_segmentation,
+                                 listing, model_state_dict)
 from glassnav.model.mit import MIT_VARIANTS, mit_config
 
 log = logging.getLogger(__name__)
@@ -63,7 +64,10 @@ def infer_mit_variant(mit_state_dict: Mapping[str, torch.Tensor], prefix: str = 
 
 def infer_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict:
     """The ``architecture`` dict of a whole model's state_dict (our names): class, encoder, decoder width,
-    radar stages."""
+    radar stages. SegFormerHF's names (``segformer.encoder.*``, ``decode_head.*``) give a SegFormerHF."""
+    if "decode_head.linear_c.0.proj.weight" in state_dict:
+        return {"class": "SegFormerHF", "encoder": infer_mit_variant(state_dict, prefix="segformer.encoder."),
+                "decoder_width": int(state_dict["decode_head.linear_c.0.proj.weight"].shape[0])}
     encoder = infer_mit_variant(state_dict, prefix="encoder.encoder.")
     width_key = "mlps.0.weight" if "mlps.0.weight" in state_dict else "fuse.weight"
     if width_key not in state_dict:
@@ -75,9 +79,13 @@ def infer_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict:
     return {"class": "SegFormerRGB", **arch}
 
 
+#: The registered variants of each model class are named ``{prefix}_{encoder}`` (and ``..._fast``).
+_VARIANT_PREFIX = {"GlassFormer": "glassformer", "SegFormerRGB": "segformer_rgb", "SegFormerHF": "segformer_hf"}
+
+
 def _registered_for(arch: dict) -> str | None:
     """The registered variant whose defaults have this architecture (checked on the meta device)."""
-    prefix = "glassformer" if arch["class"] == "GlassFormer" else "segformer_rgb"
+    prefix = _VARIANT_PREFIX[arch["class"]]
     for name in (f"{prefix}_{arch['encoder']}", f"{prefix}_{arch['encoder']}_fast"):
         if name in list_models():
             with torch.device("meta"):
@@ -108,9 +116,8 @@ def _model_for(arch: dict, variant: str | None, source) -> nn.Module:
     name = _registered_for(arch)
     if name is not None:
         return create_model(name)
-    prefix = "glassformer" if arch["class"] == "GlassFormer" else "segformer_rgb"
     extra = {k: v for k, v in arch.items() if k not in ("class", "encoder")}
-    return create_model(f"{prefix}_{arch['encoder']}", **extra)
+    return create_model(f"{_VARIANT_PREFIX[arch['class']]}_{arch['encoder']}", **extra)
 
 
 # --- loading ---------------------------------------------------------------------------------------------
@@ -147,8 +154,16 @@ def load_state_dict_strict(module: nn.Module, state_dict: Mapping[str, torch.Ten
 def model_from_state_dict(state_dict: Mapping[str, torch.Tensor], variant: str | None = None,
                           source="state_dict") -> nn.Module:
     """A model (eval mode) from a state_dict of any supported scheme: a whole GlassFormer / SegFormerRGB,
-    or encoder-only weights giving a GlassFormer with a fresh decoder (``variant`` picks another
-    registered model, e.g. "glassformer_b0_fast" or "segformer_rgb_b2")."""
+    the original code's RGB-only baseline (a one-label transformers ``SegformerForSemanticSegmentation``,
+    giving a SegFormerHF), or encoder-only weights giving a GlassFormer with a fresh decoder (``variant``
+    picks another registered model, e.g. "glassformer_b0_fast" or "segformer_rgb_b2"; a variant other
+    than a ``segformer_hf_*`` takes only the encoder of a SegformerForSemanticSegmentation)."""
+    if is_hf_segmentation(state_dict) and (variant is None or variant.startswith("segformer_hf_")
+                                           or variant not in list_models()):
+        state = hf_segmentation_state_dict(state_dict)
+        model = _model_for(infer_architecture(state), variant, source)
+        load_state_dict_strict(model, state, f"{source} (transformers SegformerForSemanticSegmentation)")
+        return model.eval()
     scheme, _ = detect_scheme(state_dict)
     if scheme == "glassformer":
         state = model_state_dict(state_dict)
@@ -173,8 +188,9 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
 
     Accepts our ``.safetensors`` with its ``.json`` card (the card rebuilds the model and becomes
     ``model.default_card``); an original GlassFormer ``.pt`` / ``.pth`` (a state_dict, possibly wrapped
-    as ``{'state_dict': ...}`` or ``{'model': ...}``, encoder in transformers 4.x or 5.x names); and
-    encoder-only files (transformers ``SegformerModel`` 4.x / 5.x, with or without an ``encoder.`` /
+    as ``{'state_dict': ...}`` or ``{'model': ...}``, encoder in transformers 4.x or 5.x names); the
+    original code's RGB-only baseline (transformers ``SegformerForSemanticSegmentation`` with one label,
+    4.x or 5.x names), giving a SegFormerHF; and encoder-only files (transformers ``SegformerModel`` 4.x / 5.x, with or without an ``encoder.`` /
     ``segformer.encoder.`` prefix, or NVlabs ``mit_b*.pth``), which give a GlassFormer with a fresh
     decoder. The variant is inferred from shapes unless ``variant`` (a registered name or b0..b5) is
     given. Any mismatch raises ModelError naming the missing and unexpected keys.

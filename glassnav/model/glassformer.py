@@ -191,9 +191,12 @@ class GlassFormer(_SegFormerBase):
 
     def forward(self, rgb: torch.Tensor, radar_mask: torch.Tensor) -> torch.Tensor:
         self._check_rgb(rgb)
-        if not torch.jit.is_tracing() and (not isinstance(radar_mask, torch.Tensor) or radar_mask.ndim != 4
-                                           or radar_mask.shape[1] != 1 or radar_mask.shape[0] != rgb.shape[0]):
-            raise InputError(f"radar_mask: expected a ({rgb.shape[0]}, 1, H0, W0) tensor, got {_describe(radar_mask)}")
+        if not torch.jit.is_tracing():
+            if (not isinstance(radar_mask, torch.Tensor) or radar_mask.ndim != 4 or radar_mask.shape[1] != 1
+                    or radar_mask.shape[0] not in (1, rgb.shape[0])):
+                raise InputError(f"radar_mask: expected a ({rgb.shape[0]}, 1, H0, W0) tensor (or one mask "
+                                 f"for the batch, (1, 1, H0, W0)), got {_describe(radar_mask)}")
+            radar_mask = radar_mask.expand(rgb.shape[0], -1, -1, -1)  # one mask for the batch broadcasts
         if self.radar_feeds_encoder:
             features = self.encoder(rgb, stage_hook=lambda s, f: self._radar(s, f, radar_mask))
         else:
@@ -262,8 +265,9 @@ def list_models(pattern: str = "*") -> list[str]:
     return sorted(n for n in _REGISTRY if fnmatch.fnmatchcase(n, pattern))
 
 
-#: Preprocessing of the original weights: the reference node feeds BGR scaled by 1/255 at 402 x 402.
-REFERENCE_INPUT = dict(input_size=[402, 402], rgb_order="bgr", scale=1 / 255, mean=None, std=None)
+#: Preprocessing of the original weights: RGB scaled by 1/255, no mean/std, 402 x 402, as they were
+#: trained. (The reference's real-time node feeds BGR, one of the weaknesses the architecture facts list.)
+REFERENCE_INPUT = dict(input_size=[402, 402], rgb_order="rgb", scale=1 / 255, mean=None, std=None)
 #: Our CPU-fast variants, trained from scratch: RGB scaled by 1/255, no mean/std (nothing pretrained
 #: to match), 192 x 256 (H x W, 4:3 like the camera, multiples of 32).
 FAST_INPUT = dict(input_size=[192, 256], rgb_order="rgb", scale=1 / 255, mean=None, std=None)
@@ -324,7 +328,8 @@ def segformer_rgb_b1(**kwargs):
 
 @register_model
 def segformer_rgb_b2(**kwargs):
-    """The paper's RGB-only baseline."""
+    """GlassFormer-B2 without RadarAttention (its decoder); the original code's own baseline, with
+    transformers' decode head, is ``segformer_hf_b2``."""
     return _make(SegFormerRGB, "segformer_rgb_b2", "b2", REFERENCE_INPUT, **kwargs)
 
 

@@ -189,6 +189,35 @@ def detect_scheme(state_dict: Mapping[str, torch.Tensor]) -> tuple[str, str]:
     return found.pop()
 
 
+#: A decode-head projection of transformers' SegformerForSemanticSegmentation: 4.x ``linear_c``, 5.x
+#: ``linear_projections``.
+_HF_HEAD = re.compile(r"^decode_head\.(linear_c|linear_projections)\.(\d+)\.proj\.(weight|bias)$")
+
+
+def is_hf_segmentation(state_dict: Mapping[str, torch.Tensor]) -> bool:
+    """Whether a state_dict is a whole transformers ``SegformerForSemanticSegmentation`` with one label,
+    as the original code saves its RGB-only baseline. (With more labels, e.g. an ADE20k model, only its
+    encoder is of use here.)"""
+    classifier = state_dict.get("decode_head.classifier.weight")
+    return (isinstance(classifier, torch.Tensor) and classifier.ndim == 4 and classifier.shape[0] == 1
+            and any(_HF_HEAD.match(k) for k in state_dict))
+
+
+def hf_segmentation_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict:
+    """A ``SegformerForSemanticSegmentation`` state_dict (4.x or 5.x names) in SegFormerHF's (4.x) names:
+    ``segformer.stages.*`` and ``decode_head.linear_projections.*`` renamed; anything unknown kept, for
+    the loader to report."""
+    encoder = {k[len("segformer."):]: v for k, v in state_dict.items() if k.startswith("segformer.")}
+    if any(k.startswith("stages.") for k in encoder):
+        encoder = hf5_to_hf4(encoder, strict=False)
+    out = {f"segformer.{k}": v for k, v in encoder.items()}
+    for key, value in state_dict.items():
+        if not key.startswith("segformer."):
+            m = _HF_HEAD.match(key)
+            out[f"decode_head.linear_c.{m[2]}.proj.{m[3]}" if m else key] = value
+    return out
+
+
 def encoder_state_dict(state_dict: Mapping[str, torch.Tensor]) -> tuple[dict, str, list[str]]:
     """Encoder-only weights of any scheme -> (our MixTransformer state_dict, scheme, ignored head keys).
     Keys that are neither encoder nor a known head stay in the result, for the loader to report."""
@@ -214,7 +243,8 @@ def encoder_state_dict(state_dict: Mapping[str, torch.Tensor]) -> tuple[dict, st
     else:
         mit = nvlabs_to_hf4(inner, strict=False)
     if ignored:
-        log.info("ignoring %d head key(s) beside the encoder: %s", len(ignored), listing(ignored, 3))
+        log.warning("using only the encoder: ignoring %d head key(s) beside it: %s", len(ignored),
+                    listing(ignored, 3))
     return {**mit, **outside}, scheme, ignored
 
 

@@ -252,14 +252,17 @@ def init_weights(model: nn.Module, path: str | os.PathLike) -> list[str]:
     must match key for key."""
     from glassnav.model import load_model
     from glassnav.model.checkpoint import load_state_dict_strict, read_state_dict
-    from glassnav.model.keys import detect_scheme, encoder_state_dict
+    from glassnav.model.keys import detect_scheme, encoder_state_dict, is_hf_segmentation
+    from glassnav.model.segformer_hf import SegFormerHF
 
     raw = read_state_dict(path)
-    if detect_scheme(raw)[0] != "glassformer":
+    whole = detect_scheme(raw)[0] == "glassformer" or (is_hf_segmentation(raw) and isinstance(model, SegFormerHF))
+    if not whole:
         mit, scheme, _ = encoder_state_dict(raw)
         load_state_dict_strict(model.encoder, mit, f"{path} ({scheme} encoder)", key_prefix="encoder.")
-        return sorted({k.split(".")[0] if not k.startswith("radar_attn.") else ".".join(k.split(".")[:2])
-                       for k in model.state_dict() if not k.startswith("encoder.")})
+        encoder = next(f"{name}." for name, child in model.named_children() if child is model.encoder)
+        return sorted({k.split(".")[0] if not k.startswith(("radar_attn.", "decode_head.")) else ".".join(k.split(".")[:2])
+                       for k in model.state_dict() if not k.startswith(encoder)})
     state = load_model(path).state_dict()
     own = model.state_dict()
     fresh = [k for k in own if k not in state]
