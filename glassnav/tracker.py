@@ -347,6 +347,9 @@ class GlassPlaneTracker:
             if tr.status == "tentative" and self.frame - tr.last_hit_frame >= cfg.tentative_max_age_frames:
                 tr.status = "deleted"
             (self.removed if tr.status in ("deleted", "released") else live).append(tr)
+        for tr in new:  # with confirm_hits 1 a track is confirmed by the frame that starts it
+            if tr.hits >= cfg.confirm_hits:
+                tr.status = "confirmed"
         self.tracks = live + new
         self._geometry = None
         return list(self.tracks)
