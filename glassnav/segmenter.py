@@ -2,7 +2,8 @@
 
 Preprocessing follows the weights' card: colour order, scale, mean/std, and an input size that the
 image is resized to keeping its aspect ratio, each side a multiple of 32 (the radar prior with
-nearest-neighbour). Logits are resized back to the image and thresholded at the logit of the
+nearest-neighbour); or, for the original weights (card ``resize: letterbox``), as the original trained
+them: the longest side to the input size and the rest zero-padded, centred. Logits are resized back to the image and thresholded at the logit of the
 probability threshold (the same mask as a sigmoid then the threshold, without the sigmoid).
 Two backends run the same graph: PyTorch, and ONNX Runtime on a file from ``export_onnx``.
 """
@@ -50,6 +51,47 @@ def network_size(height: int, width: int, input_hw: tuple[int, int]) -> tuple[in
     """(H, W) for the network: the image's aspect ratio, about the card's pixel count, multiples of 32."""
     scale = math.sqrt(input_hw[0] * input_hw[1] / (height * width))
     return max(32, round(height * scale / 32) * 32), max(32, round(width * scale / 32) * 32)
+
+
+#: How a card's ``resize`` fits an image to the network: "keep_aspect" (the default: ``network_size``)
+#: or "letterbox" (the longest side to the input size, zero padding around, centred).
+RESIZE_MODES = ("keep_aspect", "letterbox")
+
+
+@dataclass(frozen=True)
+class NetworkView:
+    """Where an image lies in the network's input: its size (H, W) and the box (top, left, H, W) the
+    resized image fills; the rest is zero padding."""
+
+    size_hw: tuple[int, int]
+    box: tuple[int, int, int, int]
+
+    def place(self, image: np.ndarray, resize) -> np.ndarray:
+        """``image`` resized by ``resize(image, (h, w))`` into the box, zeros around it."""
+        top, left, h, w = self.box
+        inner = resize(image, (h, w))
+        if (h, w) == self.size_hw:
+            return inner
+        out = np.zeros(self.size_hw + image.shape[2:], image.dtype)
+        out[top:top + h, left:left + w] = inner
+        return out
+
+    def crop(self, logits):
+        """The box of network-sized maps (..., H, W): what lies on the image."""
+        top, left, h, w = self.box
+        return logits[..., top:top + h, left:left + w]
+
+
+def network_view(height: int, width: int, card: dict, size_hw: tuple[int, int] | None = None) -> NetworkView:
+    """How an image of ``height`` x ``width`` enters the network of ``card`` (``size_hw`` replaces the
+    card's input size)."""
+    target = tuple(int(v) for v in (size_hw or card["input_size"]))
+    if card.get("resize", "keep_aspect") == "letterbox":
+        scale = min(target[0] / height, target[1] / width)
+        h, w = max(1, round(height * scale)), max(1, round(width * scale))
+        return NetworkView(target, ((target[0] - h) // 2, (target[1] - w) // 2, h, w))
+    h, w = network_size(height, width, target)
+    return NetworkView((h, w), (0, 0, h, w))
 
 
 @dataclass
@@ -104,14 +146,14 @@ class Segmenter:
         if prior.dtype.kind not in "biuf":
             raise InputError(f"radar_prior: expected bool, integer or float values, got {prior.dtype}")
         prior = prior >= 0.5 if prior.dtype.kind == "f" else prior != 0
-        h, w = network_size(rgb.shape[0], rgb.shape[1], tuple(self.card["input_size"]))
-        image = resize_rgb(rgb, (h, w)).astype(np.float32)
+        view = network_view(rgb.shape[0], rgb.shape[1], self.card)
+        image = view.place(rgb, resize_rgb).astype(np.float32)
         if self.card.get("rgb_order", "rgb") == "bgr":
             image = image[..., ::-1]
         image *= np.float32(self.card.get("scale", 1 / 255))
         if self.card.get("mean") is not None:
             image = (image - np.asarray(self.card["mean"], np.float32)) / np.asarray(self.card["std"], np.float32)
-        mask = resize_mask(prior.astype(np.uint8), (h, w)).astype(np.float32)
+        mask = view.place(prior.astype(np.uint8), resize_mask).astype(np.float32)
         return np.ascontiguousarray(image.transpose(2, 0, 1)[None]), mask[None, None]
 
     def logits(self, rgb_t: np.ndarray, mask_t: np.ndarray) -> np.ndarray:
@@ -126,16 +168,19 @@ class Segmenter:
             out = self._model(torch.from_numpy(rgb_t), torch.from_numpy(mask_t))
         return out[0, 0].numpy()
 
+    def image_logits(self, rgb: np.ndarray, prior: np.ndarray) -> np.ndarray:
+        """(H, W) float32 logits at the image size (the padding of a letterbox cut off first)."""
+        logits = self.logits(*self.preprocess(rgb, prior))
+        logits = np.ascontiguousarray(network_view(rgb.shape[0], rgb.shape[1], self.card).crop(logits))
+        return cv2.resize(logits, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+
     def probabilities(self, rgb: np.ndarray, prior: np.ndarray) -> np.ndarray:
         """(H, W) float32 glass probability at the image size."""
-        logits = self.logits(*self.preprocess(rgb, prior))
-        logits = cv2.resize(logits, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
-        return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
+        return (1.0 / (1.0 + np.exp(-self.image_logits(rgb, prior)))).astype(np.float32)
 
     def __call__(self, rgb: np.ndarray, radar_prior: np.ndarray) -> np.ndarray:
         # sigmoid(x) >= t exactly where x >= log(t / (1 - t)): the mask needs no sigmoid.
-        logits = self.logits(*self.preprocess(rgb, radar_prior))
-        logits = cv2.resize(logits, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
+        logits = self.image_logits(rgb, radar_prior)
         t = self.config.threshold
         if t <= 0.0:
             return np.ones(logits.shape, bool)

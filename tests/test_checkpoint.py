@@ -135,6 +135,7 @@ def test_original_pt_loads_with_identical_logits(tmp_path, reference_b0, wrap):
     assert isinstance(loaded, GlassFormer) and not loaded.training
     assert loaded.default_card["variant"] == "glassformer_b0"
     assert loaded.default_card["rgb_order"] == "rgb" and loaded.default_card["input_size"] == [402, 402]
+    assert loaded.default_card["resize"] == "letterbox"  # as the original trained
     assert torch.equal(_logits(loaded), _logits(reference_b0))
 
 
@@ -242,6 +243,8 @@ def test_save_model_checks_its_arguments(tmp_path):
         save_model(model, tmp_path / "m.pt", {})
     with pytest.raises(ModelError, match="rgb_order"):
         save_model(model, tmp_path / "m.safetensors", {"rgb_order": "rbg"})
+    with pytest.raises(ModelError, match="resize must be 'keep_aspect' or 'letterbox', got 'stretch'"):
+        save_model(model, tmp_path / "m.safetensors", {"resize": "stretch"})
     with pytest.raises(ModelError, match="dtype"):
         save_model(model, tmp_path / "m.safetensors", {}, dtype="int8")
     assert list(tmp_path.iterdir()) == []

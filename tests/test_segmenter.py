@@ -8,7 +8,8 @@ from glassnav import GlassCostmap, GlassnavConfig
 from glassnav.config import ModelConfig
 from glassnav.errors import InputError, ModelError
 from glassnav.model import create_model, save_model
-from glassnav.segmenter import Segmenter, SegmenterConfig, export_onnx, network_size, resolve_model_path
+from glassnav.segmenter import (Segmenter, SegmenterConfig, export_onnx, network_size, network_view,
+                                resolve_model_path)
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +29,41 @@ def test_network_size_keeps_the_aspect_in_multiples_of_32():
     assert network_size(240, 424, (192, 256)) == (160, 288)  # 16:9 stays about 16:9
     h, w = network_size(480, 848, (192, 256))
     assert h % 32 == 0 and w % 32 == 0 and abs(w / h - 848 / 480) < 0.1
+
+
+def test_a_letterbox_card_fits_the_longest_side_and_pads_around_it():
+    """The original's training: the longest side to 402, the rest zero padding, centred."""
+    card = {"input_size": [402, 402], "resize": "letterbox"}
+    assert network_view(480, 640, card).size_hw == (402, 402)
+    assert network_view(480, 640, card).box == (50, 0, 302, 402)  # 480 * 402 / 640 = 301.5 -> 302
+    assert network_view(640, 480, card).box == (0, 50, 402, 302)
+    assert network_view(402, 402, card).box == (0, 0, 402, 402)
+    assert network_view(480, 640, {"input_size": [192, 256]}).box == (0, 0, 192, 256)  # keep_aspect
+
+
+def test_segmenter_letterboxes_for_a_letterbox_card_and_cuts_the_padding_off(tmp_path):
+    import torch
+
+    torch.manual_seed(1)
+    model = create_model("glassformer_b0").eval()
+    assert model.default_card["resize"] == "letterbox"
+    path = save_model(model, tmp_path / "lb.safetensors", {**model.default_card, "input_size": [96, 96]})
+    seg = Segmenter.from_file(path)
+    rng = np.random.default_rng(2)
+    rgb = rng.integers(1, 255, (60, 80, 3), dtype=np.uint8)
+    prior = np.ones((60, 80), bool)
+    rgb_t, mask_t = seg.preprocess(rgb, prior)
+    assert rgb_t.shape == (1, 3, 96, 96) and mask_t.shape == (1, 1, 96, 96)
+    # 60 x 80 -> 72 x 96 at rows 12..83: zeros above and below in the image and the prior
+    assert (rgb_t[..., :12, :] == 0).all() and (rgb_t[..., 84:, :] == 0).all() and (rgb_t[..., 12:84, :] > 0).all()
+    assert (mask_t[..., :12, :] == 0).all() and (mask_t[..., 12:84, :] == 1).all()
+    with torch.inference_mode():
+        logits = model(torch.from_numpy(rgb_t), torch.from_numpy(mask_t))[0, 0].numpy()
+    import cv2
+
+    expected = cv2.resize(np.ascontiguousarray(logits[12:84]), (80, 60), interpolation=cv2.INTER_LINEAR)
+    assert np.abs(seg.image_logits(rgb, prior) - expected).max() < 1e-5
+    assert seg(rgb, prior).shape == (60, 80)
 
 
 def test_probabilities_at_the_image_size(model_file):

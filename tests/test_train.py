@@ -141,6 +141,25 @@ def test_dataset_items_and_lighting_filter(data_root, tmp_path):
         list_frames(bare, "test", lighting=("dark",))
 
 
+def test_a_letterbox_card_trains_on_padded_frames(data_root):
+    """48 x 64 frames into 64 x 64: the frame at rows 8..55 as it is, zeros above and below in the image,
+    the prior and the labels, with and without augmentation."""
+    box = {**CARD, "resize": "letterbox"}
+    plain = SegDataset(data_root, "train", (48, 64), augment=False, card=CARD)[0]
+    item = SegDataset(data_root, "train", SIZE, augment=False, card=box)[0]
+    for key in ("rgb", "radar_mask", "gt"):
+        assert item[key].shape[1:] == SIZE
+        assert torch.equal(item[key][:, 8:56], plain[key])
+        assert item[key][:, :8].abs().max() == 0 and item[key][:, 56:].abs().max() == 0
+    torch.manual_seed(0)
+    augmented = SegDataset(data_root, "train", SIZE, augment=True, card=box)
+    for i in range(4):
+        sample = augmented[i]
+        assert all(sample[k][:, :8].abs().max() == 0 and sample[k][:, 56:].abs().max() == 0
+                   for k in ("rgb", "radar_mask", "gt"))
+        assert sample["rgb"][:, 8:56].abs().max() > 0
+
+
 def test_augmentation_moves_image_and_masks_together(data_root, tmp_path):
     # a frame whose red channel is the glass mask: after geometry-only augmentation, red must still
     # sit on gt == 1 (up to resampling at the edges)

@@ -28,7 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from glassnav.errors import InputError
-from glassnav.segmenter import resize_mask, resize_rgb  # the nav loop's resize, so training sees the same
+from glassnav.segmenter import network_view, resize_mask, resize_rgb  # the nav loop's resize, so training sees the same
 
 SPLITS = ("train", "val", "test")
 LOW_LIGHT = ("dim", "dark")
@@ -216,12 +216,20 @@ class SegDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         rgb, radar, gt = read_frame(self.root, self.split, self.files[index])
+        # a letterbox card: the frame fills a box of size_hw, zeros around it (in the labels too)
+        view = network_view(*rgb.shape[:2], self.card, self.size_hw) if self.card.get("resize") == "letterbox" else None
         if self.augment:
             rng = np.random.default_rng(int(torch.randint(0, 2**62, ()).item()))
-            rgb, (radar, gt) = geometric_augment(rgb, [radar, gt], self.size_hw, rng, self.augment_config)
+            fill = self.size_hw if view is None else view.box[2:]
+            rgb, (radar, gt) = geometric_augment(rgb, [radar, gt], fill, rng, self.augment_config)
             rgb01 = photometric_augment(rgb.astype(np.float32) / 255.0, rng, self.augment_config)
             if self.augment_config.radar_drop_p > 0 and rng.random() < self.augment_config.radar_drop_p:
                 radar = np.zeros_like(radar)
+            if view is not None:
+                rgb01, radar, gt = (view.place(x, _as_is) for x in (rgb01, radar, gt))
+        elif view is not None:
+            rgb01 = view.place(rgb, resize_rgb).astype(np.float32) / 255.0
+            radar, gt = view.place(radar, resize_mask), view.place(gt, resize_mask)
         else:
             rgb01 = resize_rgb(rgb, self.size_hw).astype(np.float32) / 255.0
             radar, gt = resize_mask(radar, self.size_hw), resize_mask(gt, self.size_hw)
@@ -229,3 +237,9 @@ class SegDataset(Dataset):
                 "radar_mask": torch.from_numpy(radar.astype(np.float32))[None],
                 "gt": torch.from_numpy(gt.astype(np.float32))[None],
                 "index": index}
+
+
+def _as_is(image: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
+    """The resize of an image that is already ``size_hw``."""
+    assert image.shape[:2] == tuple(size_hw)
+    return image

@@ -3,7 +3,8 @@ radar-overlay baseline on the test split, for all test frames ("mixed") and the 
 (manifest lighting ``dim`` or ``dark``).
 
 Each model sees its input as its card says (colour order, scale, mean/std, ``input_size`` [H, W], the
-size it was trained at); its logits are resized back to the label size (bilinear, align_corners=False)
+size it was trained at), the frame fitted to it as the nav loop's segmenter fits it (its aspect ratio
+kept, or letterboxed for the original weights, the padding cut off the logits); its logits are resized back to the label size (bilinear, align_corners=False)
 before the sigmoid and the metrics, so every model is scored on the same full-resolution labels.
 ``radar_overlay`` takes the radar prior mask itself as the glass probability (the paper's baseline).
 Writes OUT/results.md (table + metric definitions + the setup) and OUT/results.json.
@@ -25,6 +26,7 @@ from torch import nn
 
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
+from glassnav.segmenter import network_view
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
 from glassnav.sim.scene import LIGHTING
 
@@ -94,10 +96,10 @@ def _runs(batch: list[tuple[np.ndarray, ...]]) -> list[tuple[int, int]]:
 def _probabilities(model: nn.Module, card: dict[str, Any], rgb: list[np.ndarray], radar: list[np.ndarray],
                    device: torch.device) -> torch.Tensor:
     """(B, H, W) glass probability at the label size for a run of same-size frames."""
-    size_hw = tuple(int(v) for v in card["input_size"])
-    x = np.stack([normalise_rgb(resize_rgb(im, size_hw).astype(np.float32) / 255.0, card) for im in rgb])
-    m = np.stack([resize_mask(r, size_hw) for r in radar]).astype(np.float32)[:, None]
-    logits = model(torch.from_numpy(x).to(device), torch.from_numpy(m).to(device)).float()
+    view = network_view(rgb[0].shape[0], rgb[0].shape[1], card)
+    x = np.stack([normalise_rgb(view.place(im, resize_rgb).astype(np.float32) / 255.0, card) for im in rgb])
+    m = np.stack([view.place(r, resize_mask) for r in radar]).astype(np.float32)[:, None]
+    logits = view.crop(model(torch.from_numpy(x).to(device), torch.from_numpy(m).to(device)).float())
     logits = F.interpolate(logits, size=rgb[0].shape[:2], mode="bilinear", align_corners=False)
     return torch.sigmoid(logits)[:, 0].cpu()
 

@@ -265,9 +265,11 @@ def list_models(pattern: str = "*") -> list[str]:
     return sorted(n for n in _REGISTRY if fnmatch.fnmatchcase(n, pattern))
 
 
-#: Preprocessing of the original weights: RGB scaled by 1/255, no mean/std, 402 x 402, as they were
-#: trained. (The reference's real-time node feeds BGR, one of the weaknesses the architecture facts list.)
-REFERENCE_INPUT = dict(input_size=[402, 402], rgb_order="rgb", scale=1 / 255, mean=None, std=None)
+#: Preprocessing of the original weights as they were trained: RGB scaled by 1/255, no mean/std, the
+#: longest side to 402 and zero padding to 402 x 402, centred. (The reference's real-time node feeds BGR
+#: and squeezes frames square, weaknesses the architecture facts list.)
+REFERENCE_INPUT = dict(input_size=[402, 402], rgb_order="rgb", scale=1 / 255, mean=None, std=None,
+                       resize="letterbox")
 #: Our CPU-fast variants, trained from scratch: RGB scaled by 1/255, no mean/std (nothing pretrained
 #: to match), 192 x 256 (H x W, 4:3 like the camera, multiples of 32).
 FAST_INPUT = dict(input_size=[192, 256], rgb_order="rgb", scale=1 / 255, mean=None, std=None)
