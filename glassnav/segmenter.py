@@ -3,9 +3,10 @@
 Preprocessing follows the weights' card: colour order, scale, mean/std, and an input size that the
 image is resized to keeping its aspect ratio, each side a multiple of 32 (the radar prior with
 nearest-neighbour); or, for the original weights (card ``resize: letterbox``), as the original trained
-them: the longest side to the input size and the rest zero-padded, centred. Logits are resized back to the image and thresholded at the logit of the
-probability threshold (the same mask as a sigmoid then the threshold, without the sigmoid).
-Two backends run the same graph: PyTorch, and ONNX Runtime on a file from ``export_onnx``.
+them: the longest side to the input size and the rest zero-padded, centred. Logits are resized back
+to the image (the padding cut off first) and thresholded at the logit of the probability threshold
+(the same mask as a sigmoid then the threshold, without the sigmoid). Two backends run the same
+graph: PyTorch, and ONNX Runtime on a file from ``export_onnx``.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from glassnav.model.glassformer import build_from_architecture, create_model, li
 from glassnav.model.keys import (detect_scheme, encoder_state_dict, hf_segmentation_state_dict, is_hf_segmentation,
                                  listing, model_state_dict)
 from glassnav.model.mit import MIT_VARIANTS, mit_config
+from glassnav.segmenter import RESIZE_MODES
 
 log = logging.getLogger(__name__)
 
@@ -324,8 +325,8 @@ def _validate_card(card, source) -> None:
         bad(f"input_size must be [H, W] positive integers, got {size!r}")
     if card["rgb_order"] not in ("rgb", "bgr"):
         bad(f"rgb_order must be 'rgb' or 'bgr', got {card['rgb_order']!r}")
-    if card.get("resize", "keep_aspect") not in ("keep_aspect", "letterbox"):
-        bad(f"resize must be 'keep_aspect' or 'letterbox', got {card['resize']!r}")
+    if card.get("resize", "keep_aspect") not in RESIZE_MODES:
+        bad(f"resize must be one of {', '.join(repr(m) for m in RESIZE_MODES)}, got {card['resize']!r}")
     if not isinstance(card["scale"], (int, float)) or not math.isfinite(card["scale"]) or card["scale"] <= 0:
         bad(f"scale must be a positive number, got {card['scale']!r}")
     mean, std = card.get("mean"), card.get("std")

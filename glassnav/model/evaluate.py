@@ -4,8 +4,8 @@ radar-overlay baseline on the test split, for all test frames ("mixed") and the 
 
 Each model sees its input as its card says (colour order, scale, mean/std, ``input_size`` [H, W], the
 size it was trained at), the frame fitted to it as the nav loop's segmenter fits it (its aspect ratio
-kept, or letterboxed for the original weights, the padding cut off the logits); its logits are resized back to the label size (bilinear, align_corners=False)
-before the sigmoid and the metrics, so every model is scored on the same full-resolution labels.
+kept, or letterboxed for the original weights, the padding cut off the logits); its logits are
+resized back to the label size (bilinear, align_corners=False) before the sigmoid and the metrics, so every model is scored on the same full-resolution labels.
 ``radar_overlay`` takes the radar prior mask itself as the glass probability (the paper's baseline).
 Writes OUT/results.md (table + metric definitions + the setup) and OUT/results.json.
 """
@@ -26,8 +26,8 @@ from torch import nn
 
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
-from glassnav.segmenter import network_view
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
+from glassnav.segmenter import network_view
 from glassnav.sim.scene import LIGHTING
 
 RADAR_OVERLAY = "radar_overlay"
