@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import time
@@ -37,9 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig, GridConfig, ModelConfig
-from glassnav.errors import GlassnavError, InputError
+from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.gridmap import GridMap
 from glassnav.metrics import lookup
+
+log = logging.getLogger("glassnav")
 
 METHODS = ("depth_only", "octomap", "prior", "prior_tracker", "model", "model_tracker")
 #: Methods whose input does not depend on the lighting (depth and radar are rendered independently of
@@ -321,9 +324,15 @@ def _replay_grid_config(path: Path) -> tuple[GridConfig | None, str]:
             raise InputError(f"{source}: cannot read the replay's config: {exc}") from None
     if stored is None:
         return None, "defaults"
-    if not isinstance(stored, dict):
-        raise InputError(f"{source}: expected a JSON object holding the replay's config")
-    return GlassnavConfig.from_dict(stored).grid, source
+    try:
+        if not isinstance(stored, dict):
+            raise ConfigError("expected a JSON object holding the replay's config")
+        return GlassnavConfig.from_dict(stored).grid, source
+    except ConfigError as exc:
+        if source == str(path):  # the map's own record of its config
+            raise InputError(f"{source}: the stored config is not a glassnav config: {exc}") from None
+        log.warning("%s is not a glassnav config (%s); scoring with the default grid config", source, exc)
+        return None, f"defaults ({source} is not a glassnav config)"
 
 
 def _grid_of_nav2(nav2, path: Path) -> GridMap:

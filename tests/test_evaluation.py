@@ -182,6 +182,16 @@ def test_evaluate_map_scores_with_the_grid_config_the_map_was_built_with(tmp_pat
     default = evaluate_map(bare, "pane_room")
     assert default["grid_config_from"] == "defaults" and config["grid"]["obstacle_max_range_m"] == 2.0
     assert by_dir["observable_cells"] < default["observable_cells"]
+    (bare / "config.json").write_text(json.dumps({"model_type": "segformer"}))  # someone else's config
+    other = evaluate_map(bare, "pane_room")
+    assert other["grid_config_from"].startswith("defaults (") and "config.json" in other["grid_config_from"]
+    assert other["observable_cells"] == default["observable_cells"]
+    from glassnav.errors import InputError
+
+    np_arrays = dict(np.load(tmp_path / "out" / "map.npz"))
+    np.savez(bare / "map.npz", **{**np_arrays, "config_json": np.array(json.dumps({"grid": {"bogus": 1}}))})
+    with pytest.raises(InputError, match="map.npz: the stored config is not a glassnav config"):
+        evaluate_map(bare, "pane_room")
 
 
 def test_false_obstacles_count_occupied_cells_away_from_every_real_one():

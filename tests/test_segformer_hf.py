@@ -129,6 +129,13 @@ def test_training_starts_from_the_original_baseline(tmp_path, baseline_b0):
     glassformer = create_model("glassformer_b0")  # only the encoder fits
     assert init_weights(glassformer, tmp_path / "baseline.pt") == ["fuse", "head", "mlps", "radar_attn.2",
                                                                    "radar_attn.3"]
+    ade = {**baseline_b0.state_dict(), "decode_head.classifier.weight": torch.zeros(150, 256, 1, 1),
+           "decode_head.classifier.bias": torch.zeros(150)}
+    torch.save(ade, tmp_path / "ade.pt")
+    reheaded = create_model("segformer_hf_b0")  # as the original re-heads an ADE20k model: all but the classifier
+    assert init_weights(reheaded, tmp_path / "ade.pt") == ["decode_head.classifier"]
+    assert all(torch.equal(v, ade[k]) for k, v in reheaded.state_dict().items() if "classifier" not in k)
+    assert reheaded.decode_head.classifier.weight.shape == (1, 256, 1, 1)
     encoder_only = create_model("segformer_hf_b0")
     torch.save({f"segformer.{k}": v for k, v in baseline_b0.segformer.state_dict().items()}, tmp_path / "enc.pt")
     assert init_weights(encoder_only, tmp_path / "enc.pt") == ["decode_head.batch_norm", "decode_head.classifier",

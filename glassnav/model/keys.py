@@ -194,13 +194,18 @@ def detect_scheme(state_dict: Mapping[str, torch.Tensor]) -> tuple[str, str]:
 _HF_HEAD = re.compile(r"^decode_head\.(linear_c|linear_projections)\.(\d+)\.proj\.(weight|bias)$")
 
 
+def has_hf_decode_head(state_dict: Mapping[str, torch.Tensor]) -> bool:
+    """Whether a state_dict holds transformers' SegFormer decode head (any number of labels)."""
+    return any(_HF_HEAD.match(k) for k in state_dict)
+
+
 def is_hf_segmentation(state_dict: Mapping[str, torch.Tensor]) -> bool:
     """Whether a state_dict is a whole transformers ``SegformerForSemanticSegmentation`` with one label,
     as the original code saves its RGB-only baseline. (With more labels, e.g. an ADE20k model, only its
-    encoder is of use here.)"""
+    encoder loads as a model; training a ``segformer_hf_*`` starts from all of it but the classifier.)"""
     classifier = state_dict.get("decode_head.classifier.weight")
     return (isinstance(classifier, torch.Tensor) and classifier.ndim == 4 and classifier.shape[0] == 1
-            and any(_HF_HEAD.match(k) for k in state_dict))
+            and has_hf_decode_head(state_dict))
 
 
 def hf_segmentation_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict:

@@ -248,14 +248,22 @@ def init_weights(model: nn.Module, path: str | os.PathLike) -> list[str]:
     left at their fresh initialisation. A GlassFormer may start from an RGB-only SegFormer with the same encoder
     and decoder: RadarAttention, which that model lacks, stays fresh (its learnt scale gamma starts at
     0.1, so the network starts close to the RGB-only one). Encoder-only files (ImageNet MiT weights in
-    any naming load_model reads) fill the encoder of any variant, everything else fresh. Anything else
-    must match key for key."""
+    any naming load_model reads) fill the encoder of any variant, everything else fresh. A
+    ``segformer_hf_*`` takes a many-label transformers SegFormer (an ADE20k model) whole but its
+    classifier, as the original builds its baseline. Anything else must match key for key."""
     from glassnav.model import load_model
     from glassnav.model.checkpoint import load_state_dict_strict, read_state_dict
-    from glassnav.model.keys import detect_scheme, encoder_state_dict, is_hf_segmentation
+    from glassnav.model.keys import (detect_scheme, encoder_state_dict, has_hf_decode_head, hf_segmentation_state_dict,
+                                     is_hf_segmentation)
     from glassnav.model.segformer_hf import SegFormerHF
 
     raw = read_state_dict(path)
+    if isinstance(model, SegFormerHF) and has_hf_decode_head(raw) and not is_hf_segmentation(raw):
+        # a many-label SegFormer (ADE20k, say): all but its classifier, as the original re-heads it
+        state = {k: v for k, v in hf_segmentation_state_dict(raw).items() if not k.startswith("decode_head.classifier.")}
+        own = model.state_dict()
+        load_state_dict_strict(model, {**own, **state}, source=str(path))
+        return sorted({".".join(k.split(".")[:2]) for k in own if k not in state})
     whole = detect_scheme(raw)[0] == "glassformer" or (is_hf_segmentation(raw) and isinstance(model, SegFormerHF))
     if not whole:
         mit, scheme, _ = encoder_state_dict(raw)
