@@ -10,9 +10,11 @@ import os
 import sys
 from pathlib import Path
 
+from glassnav.config import non_negative_int, positive_float, positive_int
 from glassnav.errors import GlassnavError
 
 ALL_SPLITS = "train,val,test"  # simulate --splits: every split (glassnav.sim.dataset.SPLITS)
+DEMO_MARK = "made-by-glassnav-demo"  # in the session a demo simulated: only such a session is replaced
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,6 +31,14 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # the reader of stdout went away (`glassnav radar FILE | head`): not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit flush cannot fail again
         return 0
+    except OSError as exc:  # a path the command cannot use (a file where a folder must be, no permission, ...)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"glassnav: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("glassnav: error: not enough memory for this command (smaller images or fewer frames?)",
+              file=sys.stderr)
+        return 2
 
 
 def _parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -51,7 +61,7 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--maps", choices=("2d", "3d", "both"), help="maps to build (default: the config's, 2d)")
     p.add_argument("--tracking", action=argparse.BooleanOptionalAction, default=None,
                    help="track panes over time (config.tracking, on by default)")
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="N",
+    p.add_argument("--checkpoint-every", type=non_negative_int, default=0, metavar="N",
                    help="save the map state to OUT/checkpoint.npz every N frames (and on Ctrl-C)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--rerun", action="store_true", help="open a rerun viewer and log every frame to it")
@@ -83,10 +93,10 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--camera-serial", help="RealSense serial number (default: the first camera)")
     p.add_argument("--camera-playback", help="play a RealSense SDK recording instead of a live camera")
     p.add_argument("--size", default="640x480", help="colour and depth size WxH (default: %(default)s)")
-    p.add_argument("--fps", type=int, default=30)
-    p.add_argument("--frames", type=int, help="stop after this many frames")
-    p.add_argument("--seconds", type=float, help="stop after this many seconds")
-    p.add_argument("--max-radar-age-ms", type=float, default=100.0,
+    p.add_argument("--fps", type=positive_int, default=30)
+    p.add_argument("--frames", type=positive_int, help="stop after this many frames")
+    p.add_argument("--seconds", type=positive_float, help="stop after this many seconds")
+    p.add_argument("--max-radar-age-ms", type=positive_float, default=100.0,
                    help="pair a camera frame only with a radar frame this recent (default: %(default)s)")
     p.add_argument("--list-ports", action="store_true", help="list serial ports and RealSense cameras, then exit")
     p.set_defaults(func=_record)
@@ -94,20 +104,20 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="simulate a built-in glass scene, map it with and without glassnav, compare")
     p.add_argument("--out", default="glassnav-demo", help="folder for the session and the maps")
     p.add_argument("--scene", default=None, help="built-in scene name or scene file (default: %(default)s)")
-    p.add_argument("--frames", type=int, default=100, help="at most this many frames of the trajectory")
+    p.add_argument("--frames", type=positive_int, default=100, help="at most this many frames of the trajectory")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("simulate", help="render a scene into a session, or many scenes into a training set")
     p.add_argument("scene", nargs="?", help="scene file (.json) or built-in scene name")
     p.add_argument("out", nargs="?", help="session folder to write")
     p.add_argument("--dataset", metavar="ROOT", help="write a training set in the reference layout instead")
-    p.add_argument("--generated", type=int, default=24, help="with --dataset: random scenes besides the built-ins")
-    p.add_argument("--frames", type=int, default=None, help="at most this many frames (per scene and lighting)")
+    p.add_argument("--generated", type=non_negative_int, default=24, help="with --dataset: random scenes besides the built-ins")
+    p.add_argument("--frames", type=positive_int, default=None, help="at most this many frames (per scene and lighting)")
     p.add_argument("--size", default=None, help="image size WxH, e.g. 320x240 (default: the scene's camera)")
     p.add_argument("--lighting", default=None, help="override the scene's lighting")
-    p.add_argument("--seed", type=int, default=0, help="with --dataset: seed of the generator and the splits")
+    p.add_argument("--seed", type=non_negative_int, default=0, help="with --dataset: seed of the generator and the splits")
     p.add_argument("--no-builtin", action="store_true", help="with --dataset: generated scenes only")
-    p.add_argument("--workers", type=int, default=1, help="with --dataset: render scenes in this many processes")
+    p.add_argument("--workers", type=positive_int, default=1, help="with --dataset: render scenes in this many processes")
     p.add_argument("--views", choices=("trajectory", "facing"), default="trajectory",
                    help="with --dataset: frames along each trajectory, or standing in front of the panes "
                         "facing them, as the paper's capture (default: %(default)s)")
@@ -128,14 +138,14 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_export_onnx)
 
     p = sub.add_parser("bench", help="time the update stage by stage beside OctoMap, and the simulator")
-    p.add_argument("--frames", type=int, default=12)
-    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--frames", type=positive_int, default=12)
+    p.add_argument("--repeats", type=positive_int, default=10)
     p.add_argument("--only", choices=("core", "model", "tracking", "maps", "scale", "render"), help="run one part only")
     p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md); figures go "
                    "into a figures/ folder beside it")
     p.add_argument("--scenes", help="maps: comma list of scenes: built-in names, generated_<seed> or scene "
                    "files (default: every built-in)")
-    p.add_argument("--max-frames", type=int, help="maps: at most this many frames per scene")
+    p.add_argument("--max-frames", type=positive_int, help="maps: at most this many frames per scene")
     p.set_defaults(func=_bench)
     return parser
 
@@ -177,15 +187,12 @@ def _replay(args) -> int:
     if args.tracking is not None:
         config = dataclasses.replace(config, tracking=args.tracking)
     visualizer = None
-    if args.rrd and not Path(args.rrd).absolute().parent.is_dir():
-        raise GlassnavError(f"--rrd {args.rrd}: no folder {Path(args.rrd).absolute().parent} to write it in")
-    if args.rerun or args.rrd:
-        from glassnav.viz import make_visualizer
-
-        # Replay is not a live loop: log every frame (no throttle) so the recording is complete; the
-        # maps, the heaviest part, every 5th frame.
-        visualizer = make_visualizer(rerun=args.rerun and not args.rrd, rrd=args.rrd, max_rate_hz=0,
-                                     maps_every_logged=5)
+    if args.rrd:
+        rrd = Path(args.rrd).absolute()
+        if rrd.suffix != ".rrd" or rrd.is_dir():
+            raise GlassnavError(f"--rrd {args.rrd}: expected a rerun recording file ending in .rrd")
+        if not rrd.parent.is_dir():
+            raise GlassnavError(f"--rrd {args.rrd}: no folder {rrd.parent} to write it in")
     from glassnav.readers import guess_reader, open_recording, rosbag
 
     kind = args.reader or guess_reader(args.session)
@@ -194,6 +201,13 @@ def _replay(args) -> int:
         raise GlassnavError(f"{args.session}: the ROS 2 bag options ({', '.join(sorted(options))}) apply to bags "
                             f"only; this is read as a {kind}")
     recording = open_recording(args.session, reader=kind, **options)
+    if args.rerun or args.rrd:  # opened only once the recording is known to be readable
+        from glassnav.viz import make_visualizer
+
+        # Replay is not a live loop: log every frame (no throttle) so the recording is complete; the
+        # maps, the heaviest part, every 5th frame.
+        visualizer = make_visualizer(rerun=args.rerun and not args.rrd, rrd=args.rrd, max_rate_hz=0,
+                                     maps_every_logged=5)
     try:
         summary = replay(recording, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
                          progress=not (args.no_progress or args.quiet), visualizer=visualizer,
@@ -251,12 +265,16 @@ def _demo(args) -> int:
     out = Path(args.out)
     scene = resolve(args.scene or DEMO_SCENE)
     session = out / "session"
-    if (session / "gt" / "scene.json").is_file():  # the session a demo simulated before (no recording has gt/)
+    if session.exists():
+        if not (session / DEMO_MARK).is_file():
+            raise GlassnavError(f"--out {out}: {session} exists and is not a session an earlier demo made; "
+                                f"choose another --out (a demo only replaces its own session)")
         import shutil
 
         shutil.rmtree(session)
     print(f"simulating scene '{scene.name}' ({scene.lighting}), at most {args.frames} frames -> {session}")
     simulate_session(scene, session, max_frames=args.frames, progress=not args.quiet)
+    (session / DEMO_MARK).write_text("made by glassnav demo: the next demo into this folder replaces it\n")
     truth = load_map(session / "gt" / "map.npz")
     rows = []
     for name, no_glass in (("glassnav", False), ("depth-only", True)):

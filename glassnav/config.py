@@ -6,6 +6,7 @@ configuration actually used, which replay writes next to every result.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -481,6 +482,27 @@ def read_mapping_file(path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping of configuration fields")
     return data
+
+
+def _cli_number(convert, test, expected: str):
+    """An argparse ``type``: ``convert`` the text, refuse it unless ``test`` holds."""
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not test(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+    parse.__name__ = expected  # argparse names the type in its messages
+    return parse
+
+
+#: Command-line argument types (argparse ``type=``): bad values end in argparse's usage error, exit 2.
+positive_int = _cli_number(int, lambda v: v > 0, "a positive integer")
+non_negative_int = _cli_number(int, lambda v: v >= 0, "an integer >= 0")
+positive_float = _cli_number(float, lambda v: math.isfinite(v) and v > 0, "a finite positive number")
+finite_float = _cli_number(float, math.isfinite, "a finite number")
 
 
 def parse_size(text: str, name: str = "--size") -> tuple[int, int]:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from glassnav.config import GlassnavConfig
-from glassnav.errors import CheckpointError, GlassnavError
+from glassnav.errors import CheckpointError, GlassnavError, InputError
 from glassnav.exports import write_json
 from glassnav.glass_costmap import GlassCostmap
 from glassnav.readers import FrameFailure, open_recording
@@ -71,8 +71,12 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
         config = dataclasses.replace(config, glass=False)
     costmap = GlassCostmap(config, visualizer=visualizer)
     out = Path(out_dir)
+    root = Path(session.path).resolve()
+    if root.is_dir() and (out.resolve() == root or root in out.resolve().parents):
+        raise InputError(f"--out {out}: inside the recording {root}; write the maps elsewhere (a replay never "
+                         f"writes into a recording)")
     checkpoint = out / CHECKPOINT
-    summary = ReplaySummary(session=str(session.path), reader=session.kind, segmenter=costmap.segmenter_source,
+    summary = ReplaySummary(session=str(root), reader=session.kind, segmenter=costmap.segmenter_source,
                             frames=len(session))
     recording = {"path": str(Path(session.path).resolve()), "reader": session.kind, "frames": len(session)}
     progress_state = {"consumed": 0, "timings": {}, "statuses": {}, "integrated": 0, "skipped": []}

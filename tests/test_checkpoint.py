@@ -243,7 +243,7 @@ def test_save_model_checks_its_arguments(tmp_path):
         save_model(model, tmp_path / "m.pt", {})
     with pytest.raises(ModelError, match="rgb_order"):
         save_model(model, tmp_path / "m.safetensors", {"rgb_order": "rbg"})
-    with pytest.raises(ModelError, match="resize must be 'keep_aspect' or 'letterbox', got 'stretch'"):
+    with pytest.raises(ModelError, match="resize must be one of 'keep_aspect', 'letterbox', got 'stretch'"):
         save_model(model, tmp_path / "m.safetensors", {"resize": "stretch"})
     with pytest.raises(ModelError, match="dtype"):
         save_model(model, tmp_path / "m.safetensors", {}, dtype="int8")

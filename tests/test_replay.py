@@ -143,8 +143,18 @@ def test_the_demo_runs_again_into_its_own_folder(tmp_path, capsys):
     for _ in range(2):  # the second run replaces the session the first one simulated
         assert main(["-q", "demo", "--out", str(tmp_path / "demo"), "--frames", "4"]) == 0
     assert "glassnav" in capsys.readouterr().out and len(list((tmp_path / "demo" / "session" / "rgb").glob("*.png"))) == 4
-    recorded = tmp_path / "recorded"
-    shutil.copytree(tmp_path / "demo" / "session", recorded / "session")
-    shutil.rmtree(recorded / "session" / "gt")  # a recording: no ground truth, so never replaced
-    assert main(["-q", "demo", "--out", str(recorded), "--frames", "4"]) == 2
-    assert "already holds a session" in capsys.readouterr().err
+    from glassnav.cli import DEMO_MARK
+
+    for name in ("recorded", "simulated"):  # a recording (no gt/); a session of `glassnav simulate`
+        kept = tmp_path / name
+        shutil.copytree(tmp_path / "demo" / "session", kept / "session")
+        (kept / "session" / DEMO_MARK).unlink()
+        if name == "recorded":
+            shutil.rmtree(kept / "session" / "gt")
+        before = sorted(p.relative_to(kept) for p in kept.rglob("*"))
+        assert main(["-q", "demo", "--out", str(kept), "--frames", "4"]) == 2
+        assert "is not a session an earlier demo made" in capsys.readouterr().err
+        assert sorted(p.relative_to(kept) for p in kept.rglob("*")) == before
+    with pytest.raises(SystemExit, match="2"):  # refused by the argument parser, before anything is deleted
+        main(["-q", "demo", "--out", str(tmp_path / "demo"), "--frames", "0"])
+    assert (tmp_path / "demo" / "session" / DEMO_MARK).is_file()

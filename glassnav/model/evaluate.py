@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -24,6 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from glassnav.config import non_negative_int, positive_int
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
@@ -269,9 +271,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--subsets", default="mixed,low_light",
                    help="comma list of mixed, low_light, lighting names (daylight, ..., dark) and prior_on_glass, "
                         "false_prior, no_prior (what the radar prior says); A:B is the frames in both")
-    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--batch-size", type=positive_int, default=8)
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
-    p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
+    p.add_argument("--threads", type=non_negative_int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--empty-prior", action="store_true",
                    help="give the models an empty radar prior (how much of their score is the radar's)")
@@ -298,10 +300,20 @@ def models_from_args(specs: list[str] | None, overlay: bool = True) -> dict[str,
     return models
 
 
+def _threshold(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise ConfigError(f"--thresholds: expected probabilities in [0, 1], got {text.strip()!r}")
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
     models = models_from_args(args.model, overlay=not args.no_overlay)
     subsets = tuple(s.strip() for s in args.subsets.split(",") if s.strip())
-    thresholds = tuple(float(t) for t in args.thresholds.split(",")) if args.thresholds else ()
+    thresholds = tuple(_threshold(t) for t in args.thresholds.split(",")) if args.thresholds else ()
     report = evaluate(args.data_root, models, subsets, out=args.out, data_split=args.split,
                       batch_size=args.batch_size, device=args.device, threads=args.threads,
                       progress=args.progress, thresholds=thresholds, empty_prior=args.empty_prior)

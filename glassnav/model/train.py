@@ -36,7 +36,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Sampler
 
-from glassnav.config import parse_size, read_mapping_file
+from glassnav.config import non_negative_int, parse_size, read_mapping_file
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.model.data import AugmentConfig, SegDataset, manifest_summary
 from glassnav.model.losses import BCELovaszLoss
@@ -288,8 +288,12 @@ def train(config: TrainConfig) -> dict[str, Any]:
     from glassnav.model import create_model, save_model
 
     config = config.validate()
-    d, device = _setup_dist(config)
     out = config.out_dir()
+    held = [name for name in ("best.safetensors", "last.pt") if (out / name).is_file()]
+    if held and not config.resume:
+        raise ConfigError(f"--out {out}: holds a training run ({', '.join(held)}); continue it with --resume or "
+                          f"choose another --out (a run is never overwritten)")
+    d, device = _setup_dist(config)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)
 
@@ -466,12 +470,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--warmup-iters", type=int, default=None)
     p.add_argument("--poly-power", type=float, default=None)
     p.add_argument("--size", default=None, help="input size WxH, e.g. 256x192 (default: the model card's)")
-    p.add_argument("--num-workers", type=int, default=None)
+    p.add_argument("--num-workers", type=non_negative_int, default=None)
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--val-every", type=int, default=None, help="validate every N epochs")
     p.add_argument("--resume", action="store_true", default=None, help="continue from OUT/last.pt")
     p.add_argument("--max-steps", type=int, default=None, help="stop after N optimizer steps in all")
-    p.add_argument("--threads", type=int, default=None, help="CPU threads per process (0: auto)")
+    p.add_argument("--threads", type=non_negative_int, default=None, help="CPU threads per process (0: auto)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None)
     p.add_argument("--no-augment", dest="augment", action="store_false", default=None)
     p.add_argument("--train-lighting", default=None, help="comma list, e.g. dim,dark")

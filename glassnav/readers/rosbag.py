@@ -28,7 +28,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
+from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig, positive_float
 from glassnav.errors import ConfigError, GlassnavError, SessionError
 from glassnav.geometry import check_rigid, pose_matrix
 from glassnav.session import CAMERA_FIELDS, MAX_IMAGE_SIDE, RADAR_FIELDS, Frame
@@ -621,9 +621,9 @@ def _calibration_section(section: Any, name: str, cls: type, known: tuple, path:
 # ---- command line ----------------------------------------------------------------------------------
 _TOPIC_FLAGS = {f.name: "--topic-" + f.name.replace("_", "-") for f in dataclasses.fields(RosbagTopics)}
 _OPTION_FLAGS = {
-    "tolerance_ms": ("--sync-tolerance-ms", float, "colour <-> depth/radar stamp tolerance (default 30)"),
+    "tolerance_ms": ("--sync-tolerance-ms", positive_float, "colour <-> depth/radar stamp tolerance (default 30)"),
     "pose_source": ("--pose-source", POSE_SOURCES, "where poses come from (default auto: /odom, else /tf)"),
-    "pose_tolerance_ms": ("--pose-tolerance-ms", float, "pose interpolation / nearest tolerance (default 100)"),
+    "pose_tolerance_ms": ("--pose-tolerance-ms", positive_float, "pose interpolation / nearest tolerance (default 100)"),
     "missing_pose": ("--missing-pose", MISSING_POSE, "a frame without a pose: skip it (default) or keep_last"),
     "calibration": ("--calibration", str, "session.json-style file: camera, radar, base_from_camera, "
                     "camera_from_radar, overriding the bag's"),

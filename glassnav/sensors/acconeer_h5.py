@@ -33,7 +33,7 @@ from typing import Any, Iterator
 import h5py
 import numpy as np
 
-from glassnav.config import PeakConfig, RadarConfig
+from glassnav.config import PeakConfig, RadarConfig, finite_float
 from glassnav.errors import ConfigError, InputError, SessionError
 from glassnav.radar import RangeProfile, find_peaks, make_profile
 from glassnav.sensors import RadarFlags
@@ -509,7 +509,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--subsweep", type=int, default=0, metavar="K", help="subsweep to analyse (default 0)")
     parser.add_argument("--method", choices=("robust", "argmax"), default="robust",
                         help="peak finder (glassnav.radar.find_peaks; argmax: the paper's, whole range)")
-    parser.add_argument("--min-range", type=float, default=None, metavar="M",
+    parser.add_argument("--min-range", type=finite_float, default=None, metavar="M",
                         help="look for peaks from M metres (default: past the direct leakage, "
                              f"{LEAKAGE_WIDTHS:g} envelope widths of the subsweep's profile, and not "
                              "before its first point)")

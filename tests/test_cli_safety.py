@@ -1,0 +1,113 @@
+"""The command line never writes over what a user recorded or made, and refuses bad arguments before
+it starts: a usage error or a ``glassnav: error:`` naming the input, exit code 2, no traceback."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from glassnav.cli import main
+from glassnav.sim.library import builtin
+from glassnav.sim.simulate import simulate_session
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _files(root: Path) -> dict:
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    return simulate_session(builtin("pane_room"), tmp_path_factory.mktemp("rec") / "s", size=(80, 60), max_frames=3)
+
+
+def test_replay_never_writes_into_the_recording(session, capsys):
+    before = _files(session)
+    for out in (session, session / "gt", session / "maps" / "new"):
+        assert main(["-q", "replay", str(session), "--out", str(out), "--model", "none"]) == 2
+        assert "inside the recording" in capsys.readouterr().err
+    assert _files(session) == before
+
+
+def test_replay_rrd_must_be_an_rrd_and_is_opened_only_for_a_readable_recording(session, tmp_path, capsys):
+    before = _files(session)
+    assert main(["-q", "replay", str(session), "--out", str(tmp_path / "o"), "--rrd", str(session / "frames.csv")]) == 2
+    assert "ending in .rrd" in capsys.readouterr().err
+    keep = tmp_path / "keep.rrd"
+    keep.write_bytes(b"an earlier recording")
+    assert main(["-q", "replay", str(tmp_path / "nosuch"), "--out", str(tmp_path / "o"), "--rrd", str(keep)]) == 2
+    assert keep.read_bytes() == b"an earlier recording" and _files(session) == before
+
+
+def test_export_onnx_never_writes_over_its_weights(tmp_path, capsys):
+    weights = tmp_path / "m.safetensors"
+    shutil.copy(REPO / "models" / "glassformer_b0_fast.safetensors", weights)
+    before = weights.read_bytes()
+    for out in (weights, tmp_path / "m.json", tmp_path):
+        assert main(["-q", "export-onnx", str(weights), "--out", str(out)]) == 2
+        assert "ending in .onnx" in capsys.readouterr().err
+    assert weights.read_bytes() == before and not list(tmp_path.glob(".*tmp"))
+
+
+def test_train_never_writes_over_a_run(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "best.safetensors").write_bytes(b"the best weights so far")
+    assert main(["-q", "train", str(tmp_path / "data"), "--out", str(run)]) == 2
+    assert "holds a training run (best.safetensors)" in capsys.readouterr().err
+    assert (run / "best.safetensors").read_bytes() == b"the best weights so far"
+
+
+def test_simulate_never_renders_over_a_dataset(tmp_path, capsys):
+    root = tmp_path / "d"
+    args = ["-q", "simulate", "--dataset", str(root), "--no-builtin", "--generated", "1", "--frames", "1",
+            "--size", "64x48", "--splits", "train"]
+    assert main(args) == 0
+    before = _files(root)
+    assert json.loads((root / "manifest.json").read_text())["frames"]
+    assert main(args) == 2
+    assert "already holds a dataset" in capsys.readouterr().err
+    assert _files(root) == before
+    assert main(["-q", "simulate", "--dataset", str(tmp_path / "e"), "--no-builtin", "--generated", "0"]) == 2
+    assert "no scenes to render" in capsys.readouterr().err
+
+
+def test_a_path_the_command_cannot_use_is_named(tmp_path, capsys):
+    (tmp_path / "afile").write_text("not a folder")
+    assert main(["-q", "simulate", "pane_room", str(tmp_path / "afile" / "s"), "--size", "64x48"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("glassnav: error: ") and "afile" in err and "Not a directory" in err
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "pane_room", "x", "--frames", "-3"],
+    ["simulate", "--dataset", "x", "--frames", "0"],
+    ["simulate", "--dataset", "x", "--workers", "0"],
+    ["simulate", "--dataset", "x", "--generated", "-1"],
+    ["demo", "--frames", "-1"],
+    ["replay", "s", "--out", "o", "--checkpoint-every", "-1"],
+    ["replay", "s", "--out", "o", "--sync-tolerance-ms", "inf"],
+    ["replay", "s", "--out", "o", "--pose-tolerance-ms", "-5"],
+    ["record", "o", "--frames", "0"],
+    ["record", "o", "--fps", "0"],
+    ["record", "o", "--seconds", "nan"],
+    ["radar", "f.h5", "--min-range", "nan"],
+    ["evaluate", "d", "--batch-size", "0"],
+    ["evaluate", "d", "--threads", "-1"],
+    ["train", "d", "--num-workers", "-1"],
+    ["bench", "--repeats", "0"],
+])
+def test_bad_numbers_are_usage_errors(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    assert f"argument {args[-2]}: expected" in capsys.readouterr().err
+
+
+def test_evaluate_thresholds_are_probabilities(tmp_path, capsys):
+    assert main(["-q", "evaluate", str(tmp_path), "--thresholds", "0.5,1.5"]) == 2
+    assert "--thresholds: expected probabilities in [0, 1], got '1.5'" in capsys.readouterr().err
