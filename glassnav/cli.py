@@ -299,8 +299,12 @@ def _simulate(args) -> int:
             print(f"{name:<22} {s.lighting:<9} {len(s.walls)} walls, {len(s.glass)} panes, {len(s.boxes)} boxes")
         return 0
     from glassnav.config import parse_size
+    from glassnav.session import MAX_IMAGE_SIDE
 
     size = parse_size(args.size) if args.size else None
+    if size is not None and max(size) > MAX_IMAGE_SIDE:
+        raise GlassnavError(f"--size {args.size}: expected at most {MAX_IMAGE_SIDE} pixels a side (what a session "
+                            f"reader takes)")
     if args.dataset:
         from glassnav.sim.dataset import simulate_dataset
 

@@ -284,6 +284,8 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
     from glassnav.sim.simulate import Rig, poses
 
     result = Path(result_dir)
+    if not result.exists():
+        raise InputError(f"{result}: no such replay output folder or map file")
     path = result / "map.npz" if result.is_dir() else result
     grid = load_map(path)
     if not isinstance(grid, GridMap):  # a nav2 map: its cells as occupied / free / unknown

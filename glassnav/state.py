@@ -79,7 +79,7 @@ def _read(path: Path, maps: bool = True) -> tuple[dict, dict]:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in (data.files if maps else ["meta"])}
         meta = json.loads(arrays.pop("meta").tobytes().decode())
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path}: not a readable glassnav checkpoint ({exc})") from None
     if not isinstance(meta, dict) or any(k not in meta for k in ("config", "frames", "extra")):
         raise CheckpointError(f"{path}: not a glassnav checkpoint (its metadata lacks config, frames or extra)")

@@ -111,3 +111,15 @@ def test_bad_numbers_are_usage_errors(args, capsys):
 def test_evaluate_thresholds_are_probabilities(tmp_path, capsys):
     assert main(["-q", "evaluate", str(tmp_path), "--thresholds", "0.5,1.5"]) == 2
     assert "--thresholds: expected probabilities in [0, 1], got '1.5'" in capsys.readouterr().err
+
+
+def test_other_arguments_are_named_when_refused(tmp_path, capsys):
+    assert main(["-q", "simulate", "pane_room", str(tmp_path / "s"), "--size", "100000x100000"]) == 2
+    assert "--size 100000x100000: expected at most 8192 pixels a side" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
+    assert main(["-q", "evaluate-map", str(tmp_path / "nosuch"), "pane_room"]) == 2
+    assert "nosuch: no such replay output folder or map file" in capsys.readouterr().err
+    assert main(["-q", "evaluate", str(tmp_path / "nosuch"), "--model", "a=x.pt", "--model", "a=y.pt"]) == 2
+    assert "the name 'a' is given twice" in capsys.readouterr().err
+    assert main(["-q", "evaluate", str(tmp_path / "nosuch")]) == 2
+    assert "nosuch: no such dataset folder" in capsys.readouterr().err

@@ -105,8 +105,10 @@ def test_a_checkpoint_of_another_configuration_is_refused(session_dir, tmp_path)
         other.load_state(path)
     assert np.array_equal(other.grid_map().log_odds, before)
     (tmp_path / "junk.npz").write_bytes(b"PK\x03\x04 not really")
-    with pytest.raises(CheckpointError, match="not a readable glassnav checkpoint"):
-        costmap.load_state(tmp_path / "junk.npz")
+    (tmp_path / "empty.npz").write_bytes(b"")
+    for junk in ("junk.npz", "empty.npz"):
+        with pytest.raises(CheckpointError, match="not a readable glassnav checkpoint"):
+            costmap.load_state(tmp_path / junk)
     with pytest.raises(CheckpointError, match="no checkpoint to resume from"):
         replay(session_dir, tmp_path / "none", config=CONFIG, progress=False, resume=True)
     (tmp_path / "bare").mkdir()

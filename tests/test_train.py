@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 
+from glassnav.errors import InputError
 from glassnav.model.data import AugmentConfig, SegDataset, list_frames, normalise_rgb
 from glassnav.model.losses import BCELovaszLoss, jaccard_increments, lovasz_hinge, lovasz_hinge_flat
 from glassnav.model.seg_metrics import SegMetrics
@@ -135,6 +136,10 @@ def test_dataset_items_and_lighting_filter(data_root, tmp_path):
     assert set(torch.unique(item["gt"]).tolist()) == {0.0, 1.0}
     low = SegDataset(data_root, "test", SIZE, False, CARD, lighting=("dim", "dark"))
     assert sorted(low.files) == ["frame_dark_00011.png", "frame_dim_00012.png"]
+    with pytest.raises(InputError, match=r"lighting: \['purple'\] not in .*manifest.json \(its lightings: \['dark'"):
+        list_frames(data_root, "train", lighting=("dark", "purple"))
+    with pytest.raises(InputError, match="nosuch: no such dataset folder"):
+        list_frames(tmp_path / "nosuch", "test")
     bare = write_dataset(tmp_path / "bare", manifest=False)
     assert len(list_frames(bare, "test")) == 4
     with pytest.raises(Exception, match="manifest"):

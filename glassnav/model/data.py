@@ -77,10 +77,16 @@ def list_frames(root: str | os.PathLike, split: str, lighting: tuple[str, ...] |
     root = Path(root)
     if split not in SPLITS:
         raise InputError(f"split: expected one of {SPLITS}, got {split!r}")
+    if not root.is_dir():
+        raise InputError(f"{root}: no such dataset folder (expected {{train,val,test}}/{{images,radar_mask,gt_masks}})")
     manifest = read_manifest(root) if manifest is None else manifest
     folder = root / split
     if manifest is not None and manifest.get("frames"):
         wanted = set(lighting) if lighting else None
+        known = {r.get("lighting") for r in manifest["frames"]}
+        if wanted and wanted - known:
+            raise InputError(f"lighting: {sorted(wanted - known)} not in {root / 'manifest.json'} (its lightings: "
+                             f"{sorted(str(k) for k in known)})")
         names = [r["file"] for r in manifest["frames"] if r.get("split") == split
                  and (wanted is None or r.get("lighting") in wanted)]
     else:

@@ -294,6 +294,8 @@ def models_from_args(specs: list[str] | None, overlay: bool = True) -> dict[str,
             name, path = Path(spec).stem, spec
         if not name or not path:
             raise ConfigError(f"--model: expected NAME=PATH, got {spec!r}")
+        if name in models:
+            raise ConfigError(f"--model: the name {name!r} is given twice ({models[name]}, {path}); name each once")
         models[name] = path
     if overlay:
         models.setdefault(RADAR_OVERLAY, RADAR_OVERLAY)
