@@ -75,6 +75,9 @@ class GlassCostmap:
                  radar_background: np.ndarray | None = None, visualizer=None):
         """visualizer: None, or a glassnav.viz visualizer that gets every frame (it throttles itself);
         with one attached, a depth-only grid of the same frames is kept beside the map to show."""
+        if config is not None and not isinstance(config, GlassnavConfig):
+            raise ConfigError(f"config: expected a GlassnavConfig (GlassnavConfig.from_dict reads a mapping), got "
+                              f"{type(config).__name__}")
         self.config = (config or GlassnavConfig()).validate()
         self.segmenter_source = "given" if segmenter is not None else "radar prior"
         self.segmenter = segmenter if segmenter is not None else self._default_segmenter()
@@ -98,6 +101,7 @@ class GlassCostmap:
 
             self.tracker = GlassPlaneTracker(self.config.tracker)
         self._world_from_base = np.eye(4)
+        self._last_stamp_ns: int | None = None
         self._told_no_model = False
         self._lock = threading.RLock()
         self.frames = 0
@@ -118,8 +122,9 @@ class GlassCostmap:
 
         rgb: uint8 (H, W, 3). depth: uint16 in ``camera.depth_scale_m`` units or float metres, aligned
         to rgb, along camera z. radar: amplitude (num_points,), complex IQ (sweeps, num_points) or a
-        RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose.
-        stamp_ns: the frame's time, only for the visualizer's time line.
+        RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose (the
+        identity before the first). stamp_ns: the frame's time in integer ns (the visualizer's time line);
+        when given it must be after the last frame's, so a repeated or out-of-order frame is refused.
         Raises InputError (the maps unchanged) when an argument is malformed.
 
         numpy's BLAS runs on one thread meanwhile: the matrices here are small, and an idle BLAS
@@ -135,6 +140,7 @@ class GlassCostmap:
         depth_m, nonfinite = depth_to_metres(depth, cfg.camera)
         profile = radar_stage.make_profile(radar, cfg.radar, background=self._background, name="radar")
         world_from_base = self._world_from_base if pose is None else as_world_from_base(pose)
+        stamp_ns = self._check_stamp(stamp_ns)
         clock.lap("validate")
 
         detection = radar_stage.find_peaks(profile, cfg.peaks, cfg.radar)
@@ -202,9 +208,10 @@ class GlassCostmap:
             if self.depth_only is not None:
                 self.depth_only.integrate(scan, np.zeros((0, 3)), None)
             self._world_from_base = world_from_base
+            self._last_stamp_ns = stamp_ns if stamp_ns is not None else self._last_stamp_ns
             self.frames += 1
         result = FrameResult(mask, prior, detection, range_m, points_world.astype(np.float32), glass.plane,
-                             world_from_base, scan.valid_fraction, nonfinite, clock.laps, tuple(tracks), depth_m)
+                             world_from_base.copy(), scan.valid_fraction, nonfinite, clock.laps, tuple(tracks), depth_m)
         if self.visualizer.enabled:
             self._visualize(rgb, depth_m, result, stamp_ns)
         return result
@@ -222,7 +229,9 @@ class GlassCostmap:
             if m.path == "default":
                 log.warning("the shipped segmentation model is not installed: the radar prior is the glass mask")
             return None
-        self.segmenter_source = str(path)
+        from glassnav.segmenter import weights_digest
+
+        self.segmenter_source = f"{path.resolve()} (sha256 {weights_digest(path)})"  # which weights made the map
         segmenter = Segmenter.from_file(path, SegmenterConfig(m.backend, m.threads, m.threshold))
         trained = segmenter.card.get("training", {}).get("data", {}).get("prior")
         if segmenter.uses_radar and trained is not None:
@@ -307,6 +316,18 @@ class GlassCostmap:
         return radar_roi(cfg.camera, self._camera_from_radar, range_m, cfg.prior.beamwidth_deg or cfg.radar.beamwidth_deg,
                          cfg.prior.mode)
 
+    def _check_stamp(self, stamp_ns) -> int | None:
+        """None, or integer nanoseconds after the last frame integrated with a stamp (a repeated or
+        out-of-order frame would count its evidence twice or in the wrong order)."""
+        if stamp_ns is None:
+            return None
+        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
+            raise InputError(f"stamp_ns: expected None or integer nanoseconds >= 0, got {stamp_ns!r}")
+        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
+            raise InputError(f"stamp_ns: {int(stamp_ns)} is not after the last frame's {self._last_stamp_ns}; a "
+                             "repeated or out-of-order frame is refused")
+        return int(stamp_ns)
+
     def _check_extent(self, scan, points_world: np.ndarray, world_from_base: np.ndarray) -> None:
         """Refuse a frame that would stretch the 2D map past ``grid.max_map_cells`` (a pose glitch)."""
         if self.grid is None:
@@ -368,7 +389,7 @@ class GlassCostmap:
         the pyoctomap extra, ``voxels.bt``."""
         from pathlib import Path
 
-        from glassnav.exports import write_all
+        from glassnav.exports import write_all, write_json
 
         paths = {}
         with self._lock:  # every file of one call shows the same frames
@@ -376,6 +397,8 @@ class GlassCostmap:
                 paths.update(write_all(self.grid_map(), self.config.costmap, out_dir, config_dict=self.config_dict()))
             if self.voxels is not None:
                 Path(out_dir).mkdir(parents=True, exist_ok=True)
+                if self.grid is None:  # no map.npz to hold the config: written beside the voxels
+                    paths["config"] = write_json(Path(out_dir) / "config.json", self.config_dict())
                 paths["voxels_ply"] = self.voxels.export_ply(Path(out_dir) / "voxels.ply")
                 bt = self.voxels.export_octomap(Path(out_dir) / "voxels.bt")
                 if bt is not None:

@@ -52,6 +52,8 @@ class RecordSummary:
     no_radar: int = 0  # camera frames dropped: no radar frame recent enough
     radar_frames: int = 0
     radar_untrusted: int = 0  # saturated or needing calibration
+    out_of_order: int = 0  # camera frames dropped: stamped not after the last frame written
+    stamp_domain: str = ""  # the clock of the camera's stamps (RealSense: global_time, system_time, hardware_clock)
     stopped_by: str = ""  # "signal", "frames", "seconds", "end of input", or an error message
     wall_time_s: float = 0.0
     options: dict = field(default_factory=dict)
@@ -114,21 +116,29 @@ def record(out_dir: str | os.PathLike, camera, radar, base_from_camera=None, cam
     summary = RecordSummary(out=str(out), options={"max_frames": max_frames, "max_seconds": max_seconds,
                                                    "max_radar_age_ms": max_radar_age_ms})
     start = clock()
+    try:
+        writer = SessionWriter(out, camera.camera_config, radar.radar_config, base_from_camera, camera_from_radar)
+    except OSError as exc:
+        raise GlassnavError(f"{out}: cannot create the session folder ({exc.strerror or exc})") from None
     reader = _LatestRadar(radar)
     try:
-        with StopOnSignal() as stop, SessionWriter(out, camera.camera_config, radar.radar_config, base_from_camera,
-                                                   camera_from_radar) as writer, \
-                open(out / "radar_flags.csv", "w", newline="") as flags_file:
+        with StopOnSignal() as stop, writer, open(out / "radar_flags.csv", "x", newline="") as flags_file:
             flags = csv.writer(flags_file)
             flags.writerow(FLAG_COLUMNS)
             reader.wait_first(radar_start_timeout_s, stop)
             summary.stopped_by = _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock,
                                        now_ns, max_frames, max_seconds, max_radar_age_ms * 1e6)
+    except BaseException as exc:
+        summary.stopped_by = f"error: {exc}" if str(exc) else f"error: {type(exc).__name__}"
+        raise
     finally:
         reader.stop()
         summary.radar_frames = reader.count
         summary.wall_time_s = clock() - start
-        write_json(out / "record.json", asdict(summary))
+        try:  # the summary beside the session; a failure here never hides the error that ended the recording
+            write_json(out / "record.json", asdict(summary))
+        except OSError as exc:
+            log.warning("%s: cannot write record.json (%s); the recorded frames are kept", out, exc.strerror or exc)
     return summary
 
 
@@ -148,12 +158,18 @@ def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock
         if frame is None:
             return "end of input"
         summary.camera_frames += 1
+        summary.stamp_domain = summary.stamp_domain or str(getattr(frame, "stamp_domain", "") or "")
         radar = reader.latest()
         if radar is None or abs(arrived_ns - int(radar.stamp_ns)) > max_age_ns:
             summary.no_radar += 1
             continue
         trusted = radar_trusted(radar)
         summary.radar_untrusted += not trusted
+        if writer.count and int(frame.stamp_ns) <= writer.last_stamp_ns:
+            summary.out_of_order += 1  # a session's frames are in time order (a replay would skip it)
+            log.warning("camera frame stamped %d ns, not after the last frame written (%d ns): dropped",
+                        int(frame.stamp_ns), writer.last_stamp_ns)
+            continue
         # A signal only sets ``stop``: this frame is written whole before the loop looks again.
         index = writer.count
         writer.add(frame.rgb, frame.depth, np.asarray(radar.iq), None, stamp_ns=int(frame.stamp_ns))

@@ -56,7 +56,7 @@ class ScanExtractor:
         # min_height before its endpoint; only that part says the band is empty. For points inside
         # the band the exit parameter is >= 1, so one formula covers every pixel.
         bound = np.where(oz > 0, np.float32(cfg.max_height_m), np.float32(cfg.min_height_m)) - np.float32(origin[2])
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             t_exit = np.clip(bound / oz, 0.0, 1.0)
         free = np.where(valid, range_xy * np.nan_to_num(t_exit, nan=1.0), np.float32(-1.0))
         free_row = np.argmax(free, axis=0)

@@ -13,6 +13,7 @@ Docs: docs/session-format.md. Malformed files raise :class:`SessionError` naming
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
@@ -30,7 +31,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
-from glassnav.inputs import is_uint16
+from glassnav.inputs import _check_size, check_rgb, is_uint16
 
 log = logging.getLogger("glassnav")
 
@@ -257,6 +258,12 @@ def _read_frames(path: Path, root: Path) -> list[FrameRecord]:
     except UnicodeDecodeError as exc:
         raise SessionError(f"not UTF-8 text (byte {exc.start})", path=str(path),
                            line=raw[:exc.start].count(b"\n") + 1) from None
+    if text and not text.endswith(("\n", "\r")) and "\n" in text:
+        head, _, tail = text.rpartition("\n")
+        if len(next(csv.reader([tail]), [])) < len(COLUMNS):  # a row whose write never finished (disk full, power)
+            log.warning("%s, line %d: the last row is cut off (a write that did not finish); read without it",
+                        path, head.count("\n") + 2)
+            text = head + "\n"
     # A byte-order mark, as spreadsheets write, is not part of the first column's name.
     reader = csv.reader(io.StringIO(text.removeprefix("\ufeff"), newline=""))
     try:
@@ -419,18 +426,32 @@ class SessionWriter:
         if held:
             raise SessionError(f"already holds a session ({', '.join(held)}); choose an empty or new folder",
                                path=str(self.root))
-        self.camera = camera
-        for sub in ("rgb", "depth", "radar"):
-            (self.root / sub).mkdir(parents=True, exist_ok=True)
+        self.camera, self.radar = camera, radar
         header = {"format": FORMAT, "version": VERSION,
                   "camera": {k: getattr(camera, k) for k in CAMERA_FIELDS},
                   "radar": {k: getattr(radar, k) for k in RADAR_FIELDS},
                   "base_from_camera": np.asarray(base_from_camera, float).tolist(),
                   "camera_from_radar": np.asarray(camera_from_radar, float).tolist()}
-        (self.root / "session.json").write_text(json.dumps(header, indent=2) + "\n")
-        self._csv = open(self.root / "frames.csv", "w", newline="")
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            # created exclusively: a second writer started on the same folder at the same time is refused
+            with open(self.root / "frames.csv", "x", newline="") as f:
+                csv.writer(f).writerow(COLUMNS)
+                f.flush()
+                os.fsync(f.fileno())
+            with open(self.root / "session.json", "x") as f:
+                f.write(json.dumps(header, indent=2) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+        except FileExistsError:
+            raise SessionError("already holds a session (another writer made it just now); choose an empty or "
+                               "new folder", path=str(self.root)) from None
+        for sub in ("rgb", "depth", "radar"):
+            (self.root / sub).mkdir(exist_ok=True)
+        self._csv = open(self.root / "frames.csv", "a", newline="")
         self._writer = csv.writer(self._csv)
-        self._writer.writerow(COLUMNS)
+        self._rows_end = self._csv.tell()  # where the last complete row ends
+        self._last_stamp: int | None = None
         self.count = 0
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, radar: np.ndarray, world_from_base: np.ndarray | None = None,
@@ -439,6 +460,23 @@ class SessionWriter:
         (stored rounded to those units; 0, NaN, inf and negative as no depth); radar amplitude or complex IQ."""
         i = self.count
         name = f"{i:06d}"
+        rgb = check_rgb(rgb, self.camera)
+        depth = np.asarray(depth)
+        if depth.ndim != 2:
+            raise InputError(f"depth: expected an (H, W) array, got shape {depth.shape}")
+        _check_size(depth.shape, self.camera, "depth")
+        radar = np.asarray(radar)
+        if radar.dtype.kind not in "iufc" or radar.ndim not in (1, 2) or radar.size == 0:
+            raise InputError(f"radar: expected a 1-D or 2-D numeric array (amplitude or complex IQ), got "
+                             f"{radar.dtype} {radar.shape}")
+        if world_from_base is not None:
+            world_from_base = check_rigid(np.asarray(world_from_base, float), "world_from_base")
+        stamp = i * 50_000_000 if stamp_ns is None else stamp_ns
+        if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)) or stamp < 0:
+            raise InputError(f"stamp_ns: expected an integer number of nanoseconds >= 0, got {stamp_ns!r}")
+        if self._last_stamp is not None and stamp <= self._last_stamp:
+            raise InputError(f"stamp_ns: {stamp} is not after the previous frame's {self._last_stamp}; a session's "
+                             f"frames are in time order")
         depth_units = _depth_units(depth, self.camera.depth_scale_m)
         _write_png(self.root / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         _write_png(self.root / "depth" / f"{name}.png", depth_units)
@@ -450,14 +488,28 @@ class SessionWriter:
         if world_from_base is not None:
             m = np.asarray(world_from_base, float)
             pose = [f"{v:.9g}" for v in (*m[:3, 3], *matrix_to_quaternion(m[:3, :3]))]
-        stamp = stamp_ns if stamp_ns is not None else i * 50_000_000
-        self._writer.writerow([i, stamp, f"rgb/{name}.png", f"depth/{name}.png", f"radar/{name}.npy", *pose])
-        self._csv.flush()
+        try:
+            self._writer.writerow([i, int(stamp), f"rgb/{name}.png", f"depth/{name}.png", f"radar/{name}.npy", *pose])
+            self._csv.flush()
+        except OSError:  # a full disk: cut the part of the row that reached the file, so the session still opens
+            with contextlib.suppress(OSError):
+                self._csv.truncate(self._rows_end)
+            raise
+        self._rows_end = self._csv.tell()
+        self._last_stamp = int(stamp)
         self.count += 1
 
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """The stamp of the last frame written (None before the first)."""
+        return self._last_stamp
+
     def close(self) -> None:
+        """Flush and close; every file written is on disk first (then frames.csv, which names them)."""
         if not self._csv.closed:
             self._csv.flush()
+            if hasattr(os, "sync"):
+                os.sync()
             os.fsync(self._csv.fileno())
             self._csv.close()
 

@@ -121,6 +121,39 @@ def test_pose_none_keeps_the_last_pose(setup):
     assert result.world_from_base == pytest.approx(from_xy_yaw(1.0, 2.0, 0.5))
 
 
+def test_stamps_must_be_integer_and_increasing_and_a_refused_one_leaves_the_map(setup):
+    config, (rgb, depth, iq, pose), _ = setup
+    costmap = GlassCostmap(config)
+    first = costmap.update(rgb, depth, iq, pose, stamp_ns=1000)
+    first.world_from_base[0, 3] += 100.0  # the result's pose is a copy: the costmap's last pose stays
+    before = _snapshot(costmap)
+    for stamp, message in ((1000, "not after the last frame's 1000"), (999, "not after"), ("abc", "integer"),
+                           (float("nan"), "integer"), (1.5, "integer"), (-5, "integer"), (True, "integer")):
+        with pytest.raises(InputError, match=f"stamp_ns: .*{message}"):
+            costmap.update(rgb, depth, iq, pose, stamp_ns=stamp)
+    assert _same(_snapshot(costmap), before) and costmap.frames == 1
+    assert costmap.update(rgb, depth, iq, None, stamp_ns=np.int64(2000)).world_from_base == pytest.approx(pose)
+    costmap.update(rgb, depth, iq, pose)  # no stamp: not checked
+
+
+def test_a_config_that_is_not_a_glassnav_config_is_a_config_error():
+    from glassnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="expected a GlassnavConfig .*got dict"):
+        GlassCostmap({"maps": "both"})
+
+
+def test_a_voxel_only_export_writes_its_config_beside_it(setup, tmp_path):
+    import json
+
+    config, (rgb, depth, iq, pose), _ = setup
+    costmap = GlassCostmap(dataclasses.replace(config, maps="3d"))
+    costmap.update(rgb, depth, iq, pose)
+    paths = costmap.export(tmp_path)
+    assert json.loads(paths["config"].read_text()) == costmap.config_dict()
+    assert GlassnavConfig.from_dict(json.loads(paths["config"].read_text())) == costmap.config
+
+
 BAD = {
     "rgb float": (lambda rgb, d, r: (rgb.astype(np.float32), d, r), "rgb"),
     "rgb gray": (lambda rgb, d, r: (rgb[..., 0], d, r), "rgb"),

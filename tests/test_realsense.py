@@ -334,3 +334,46 @@ def test_missing_pyrealsense2_names_the_extra(monkeypatch):
         RealSenseCamera()
     with pytest.raises(MissingExtraError, match="pyrealsense2"):
         list_devices()
+
+
+def test_a_stream_that_keeps_sending_unusable_framesets_times_out():
+    """A dead depth stream: the SDK's syncer keeps handing colour-only sets; read() gives up at its
+    deadline instead of skipping them forever (so record can stop)."""
+    import time
+
+    class Colour:
+        def __init__(self, n):
+            self.n = n
+
+        def __bool__(self):
+            return True
+
+        def get_frame_number(self):
+            return self.n
+
+    class ColourOnly:
+        def __init__(self, n):
+            self.n = n
+
+        def get_color_frame(self):
+            return Colour(self.n)
+
+        def get_depth_frame(self):
+            return None
+
+    class Pipeline:
+        n = 0
+
+        def try_wait_for_frames(self, ms):
+            time.sleep(0.005)
+            Pipeline.n += 1
+            return True, ColourOnly(Pipeline.n)
+
+    camera = object.__new__(RealSenseCamera)
+    camera.__dict__.update(_running=True, _pending=None, _ended=False, _playback_device=None, _pipeline=Pipeline(),
+                           _align=None, _last_colour_number=None, frames_read=0, repeated_frames_skipped=0,
+                           source="RealSense test")
+    start = time.monotonic()
+    with pytest.raises(CameraError, match="no new colour frame with depth within 100 ms"):
+        camera.read(timeout_ms=100)
+    assert time.monotonic() - start < 2.0 and Pipeline.n > 2

@@ -193,3 +193,57 @@ def test_a_radar_that_never_delivers_is_a_clear_error(tmp_path):
     with pytest.raises(GlassnavError, match=r"radar: no frame within 0.1 s"):
         record(tmp_path / "rec", camera, SlowStartRadar(camera, 0.6), radar_start_timeout_s=0.1)
     assert camera.n == 0  # the camera was never read
+
+
+class StampedCamera(FakeCamera):
+    """FakeCamera with the given stamps (ms), in the order given."""
+
+    def __init__(self, stamps_ms):
+        super().__init__(count=len(stamps_ms))
+        self.stamps_ms = stamps_ms
+
+    def read(self):
+        frame = super().read()
+        if frame is not None:
+            frame.stamp_ns = self.stamps_ms[self.n - 1] * 1_000_000
+        return frame
+
+
+def test_frames_not_after_the_last_are_dropped_and_counted(tmp_path):
+    camera = StampedCamera([0, 33, 66, 66, 99, 50, 132])
+    camera.on_frame = _wait_for_radar(camera)
+    summary = record(tmp_path / "rec", camera, FakeRadar(camera), max_radar_age_ms=1000)
+    assert summary.frames == 5 and summary.out_of_order == 2
+    frames = list(Session.open(tmp_path / "rec").frames())
+    assert [f.stamp_ns // 1_000_000 for f in frames] == [0, 33, 66, 99, 132]  # every one readable
+
+
+def test_an_error_mid_recording_keeps_the_frames_and_says_why(tmp_path):
+    def fail(n):
+        if n == 0:
+            import time
+
+            time.sleep(0.05)
+        if n == 4:
+            raise GlassnavError("camera unplugged")
+
+    camera = FakeCamera(count=10, on_frame=fail)
+    with pytest.raises(GlassnavError, match="camera unplugged"):
+        record(tmp_path / "rec", camera, FakeRadar(camera), max_radar_age_ms=1000)
+    summary = json.loads((tmp_path / "rec" / "record.json").read_text())
+    assert summary["stopped_by"] == "error: camera unplugged" and summary["frames"] == 4
+    assert len(list(Session.open(tmp_path / "rec").frames())) == 4
+
+
+def test_a_folder_that_cannot_be_made_is_named_and_gets_no_record_json(tmp_path):
+    (tmp_path / "afile").write_text("a file")
+    camera = FakeCamera(count=2)
+    with pytest.raises(GlassnavError, match="afile/rec: cannot create the session folder"):
+        record(tmp_path / "afile" / "rec", camera, FakeRadar(camera))
+    held = tmp_path / "held"
+    record(held, camera := FakeCamera(count=2, on_frame=_wait_for_radar(FakeCamera())), FakeRadar(camera),
+           max_radar_age_ms=1000)
+    before = (held / "record.json").read_bytes()
+    with pytest.raises(GlassnavError, match="already holds a recording"):
+        record(held, FakeCamera(count=2), FakeRadar(camera))
+    assert (held / "record.json").read_bytes() == before  # the refused run writes nothing

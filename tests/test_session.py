@@ -1,4 +1,6 @@
 import json
+import re
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -54,6 +56,66 @@ def test_writer_never_overwrites_a_session(tmp_path):
     with pytest.raises(SessionError, match="already holds a session"):
         SessionWriter(tmp_path / "s", CameraConfig(), RadarConfig(), np.eye(4), np.eye(4))
     assert (tmp_path / "s" / "frames.csv").read_bytes() == before and len(Session.open(tmp_path / "s")) == 2
+
+
+def test_writer_refuses_what_it_could_not_read_back_and_writes_nothing_for_it(tmp_path):
+    camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)
+    rgb, depth, radar = np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4), np.uint16), np.ones(200)
+    bad = [({"stamp_ns": 1.7e18}, "stamp_ns: expected an integer"), ({"stamp_ns": -5}, "stamp_ns: expected an integer"),
+           ({"stamp_ns": 100}, "stamp_ns: 100 is not after the previous frame's 100"),
+           ({"rgb": np.full((2, 4, 3), 0.5, np.float32)}, "rgb: expected dtype uint8"),
+           ({"rgb": np.zeros((3, 4, 3), np.uint8)}, "rgb: expected 2 x 4"),
+           ({"depth": np.zeros((2, 5), np.uint16)}, "depth: expected 2 x 4"),
+           ({"radar": np.array([object()] * 3)}, "radar: expected a 1-D or 2-D numeric array"),
+           ({"radar": np.ones((2, 3, 4))}, "radar: expected a 1-D or 2-D numeric array"),
+           ({"world_from_base": np.full((4, 4), np.nan)}, "world_from_base"),
+           ({"world_from_base": np.diag([2.0, 2.0, 2.0, 1.0])}, "world_from_base")]
+    with SessionWriter(tmp_path / "s", camera, RadarConfig(), np.eye(4), np.eye(4)) as w:
+        w.add(rgb, depth, radar, stamp_ns=100)
+        for change, message in bad:
+            args = {"rgb": rgb, "depth": depth, "radar": radar, "world_from_base": None, "stamp_ns": 200, **change}
+            with pytest.raises(InputError, match=re.escape(message)):
+                w.add(**args)
+        w.add(rgb, depth, radar, stamp_ns=np.int64(200))
+    session = Session.open(tmp_path / "s")
+    assert len(session) == 2 and [r.stamp_ns for r in session.records] == [100, 200]
+    assert sorted(p.name for p in (tmp_path / "s" / "rgb").iterdir()) == ["000000.png", "000001.png"]
+
+
+def test_a_row_cut_off_by_a_full_disk_is_taken_back_and_the_session_opens(tmp_path, monkeypatch):
+    camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)
+    frame = (np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4), np.uint16), np.ones(200))
+    with SessionWriter(tmp_path / "s", camera, RadarConfig(), np.eye(4), np.eye(4)) as w:
+        for i in range(3):
+            w.add(*frame, stamp_ns=i)
+        real = w._writer
+
+        class HalfRow:  # the disk fills up in the middle of the row
+            def writerow(self, row):
+                w._csv.write(",".join(str(c) for c in row)[:12])
+                w._csv.flush()
+                raise OSError(28, "No space left on device")
+
+        w._writer = HalfRow()
+        with pytest.raises(OSError):
+            w.add(*frame, stamp_ns=3)
+        w._writer = real
+    assert len(Session.open(tmp_path / "s")) == 3
+    with open(tmp_path / "s" / "frames.csv", "a") as f:  # a power cut in the middle of a row: the reader copes
+        f.write("3,3,rgb/000003.png,dep")
+    assert len(Session.open(tmp_path / "s")) == 3
+
+
+def test_two_writers_never_share_a_folder(tmp_path, monkeypatch):
+    """Another writer creates frames.csv after this one looked: the exclusive create refuses it."""
+    camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "frames.csv").write_text("theirs")
+    monkeypatch.setattr(Path, "exists", lambda self: False)  # the check ran before the other writer's create
+    with pytest.raises(SessionError, match="another writer made it just now"):
+        SessionWriter(tmp_path / "s", camera, RadarConfig(), np.eye(4), np.eye(4))
+    monkeypatch.undo()
+    assert (tmp_path / "s" / "frames.csv").read_text() == "theirs" and not (tmp_path / "s" / "session.json").exists()
 
 
 def test_writer_stores_float_metres_in_sensor_units(tmp_path):

@@ -260,6 +260,9 @@ class RealSenseCamera:
             if frame is not None:
                 self.frames_read += 1
                 return frame
+            if time.monotonic() > deadline:  # sets keep coming, none usable: a stream that died
+                raise CameraError(f"{self.source}: no new colour frame with depth within {timeout_ms} ms "
+                                  f"(framesets arrive without depth, or repeat the last colour frame)")
 
     def __iter__(self) -> Iterator[CameraFrame]:
         """Frames until the end of a playback (a live camera ends only by raising)."""

@@ -217,11 +217,15 @@ class XM125Radar:
     def _reconnect(self, error: Exception) -> Any:
         """Reconnect after ``error`` and return the next result, or raise SensorError."""
         for attempt in range(1, self.max_reconnects + 1):
+            if self._closed:  # closed by another thread while this one was reading: never reopen
+                raise SensorError(f"XM125 on {self.port}: the radar is closed")
             log.warning("XM125 on %s: %s (%s)%s; reconnecting, attempt %d of %d", self.port,
                         "connection lost" if attempt == 1 else "reconnect failed", _describe(error),
                         self._vanished(), attempt, self.max_reconnects)
             self._drop_client()
             time.sleep(self.reconnect_delay_s)
+            if self._closed:
+                raise SensorError(f"XM125 on {self.port}: the radar is closed")
             try:
                 self._connect()
                 result = self._client.get_next()
