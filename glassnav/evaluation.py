@@ -299,6 +299,9 @@ def evaluate_map(result_dir: str | os.PathLike, scene_path: str | os.PathLike, s
     truth = ground_truth_map(scene, config.grid)
     camera, cams, source = config.camera, [p @ rig.base_from_camera for p in poses(scene)], "scene trajectory"
     session = _replayed_session(result if result.is_dir() else result.parent)
+    if session is not None and (recorded := _simulated_scene_name(session.root)) not in (None, scene.name):
+        log.warning("%s was simulated from scene %r, not %r: the map is scored against another scene",
+                    session.root, recorded, scene.name)
     if session is not None:
         world_from_base = [r.world_from_base for r in session.records if r.world_from_base is not None]
         if world_from_base:
@@ -349,6 +352,15 @@ def _grid_of_nav2(nav2, path: Path) -> GridMap:
                    origin_xy_m=tuple(nav2.origin_xy_m), resolution_m=nav2.resolution_m,
                    occupied_logodds=grid.occupied_logodds, free_logodds=grid.free_logodds,
                    glass_threshold=grid.glass_threshold)
+
+
+def _simulated_scene_name(root) -> str | None:
+    """The name in a simulated session's gt/scene.json, or None (a recording has none)."""
+    try:
+        name = json.loads((Path(root) / "gt" / "scene.json").read_text()).get("name")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return name if isinstance(name, str) else None
 
 
 def _replayed_session(result: Path):

@@ -123,3 +123,23 @@ def test_other_arguments_are_named_when_refused(tmp_path, capsys):
     assert "the name 'a' is given twice" in capsys.readouterr().err
     assert main(["-q", "evaluate", str(tmp_path / "nosuch")]) == 2
     assert "nosuch: no such dataset folder" in capsys.readouterr().err
+
+
+def test_scoring_against_another_scene_and_an_empty_split_are_warned_about(session, tmp_path, caplog):
+    import logging
+
+    from glassnav.evaluation import evaluate_map
+    from glassnav.replay import replay
+    from glassnav.config import GlassnavConfig, ModelConfig
+    from glassnav.sim.dataset import simulate_dataset
+    from glassnav.sim.library import generate
+
+    replay(session, tmp_path / "out", config=GlassnavConfig(model=ModelConfig(path="none")), progress=False)
+    with caplog.at_level(logging.WARNING, logger="glassnav"):
+        evaluate_map(tmp_path / "out", "pane_room")
+        assert not caplog.records
+        evaluate_map(tmp_path / "out", "glass_door_corridor")
+        simulate_dataset(tmp_path / "d", [generate(1)], frames_per_scene=1, size=(64, 48), lightings=("daylight",))
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("simulated from scene 'pane_room', not 'glass_door_corridor'" in m for m in messages)
+    assert any("no scene falls in val/test (1 scene(s) in all" in m for m in messages)

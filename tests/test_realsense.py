@@ -377,3 +377,20 @@ def test_a_stream_that_keeps_sending_unusable_framesets_times_out():
     with pytest.raises(CameraError, match="no new colour frame with depth within 100 ms"):
         camera.read(timeout_ms=100)
     assert time.monotonic() - start < 2.0 and Pipeline.n > 2
+
+
+def test_depth_in_other_units_mid_stream_is_rescaled_to_the_sessions(caplog):
+    from types import SimpleNamespace
+
+    from glassnav.config import CameraConfig
+
+    camera = object.__new__(RealSenseCamera)
+    camera.__dict__.update(camera_config=CameraConfig(depth_scale_m=0.001), _warned_units=False, source="test")
+    raw = np.array([[0, 1000, 40000]], np.uint16)
+    finer = SimpleNamespace(get_units=lambda: 0.0005, get_frame_number=lambda: 7)  # 0.5 mm units
+    coarser = SimpleNamespace(get_units=lambda: 0.002, get_frame_number=lambda: 8)
+    same = SimpleNamespace(get_units=lambda: 0.001, get_frame_number=lambda: 9)
+    assert camera._in_camera_units(finer, raw).tolist() == [[0, 500, 20000]]
+    assert camera._in_camera_units(coarser, raw).tolist() == [[0, 2000, 0]]  # 80 m does not fit: no depth
+    assert camera._in_camera_units(same, raw) is raw
+    assert sum("rescaled" in r.message for r in caplog.records) == 1

@@ -310,7 +310,7 @@ class RealSenseCamera:
         colour, depth = frames.get_color_frame(), frames.get_depth_frame()
         if not colour or not depth:
             return None
-        self._check_units(depth)
+        depth_units = self._in_camera_units(depth, depth_from_frame(depth))
         self._last_colour_number = number
         domain = colour.get_frame_timestamp_domain().name
         if domain == "hardware_clock" and self.playback is None and not self._warned_clock:
@@ -318,7 +318,7 @@ class RealSenseCamera:
             log.warning("%s: frame stamps are on the camera's own clock (hardware_clock), not comparable "
                         "with host time; enable the depth sensor's global_time_enabled option", self.source)
         return CameraFrame(stamp_ns=stamp_ns_from_ms(colour.get_timestamp()), rgb=rgb_from_frame(colour),
-                           depth=depth_from_frame(depth), frame_number=number, stamp_domain=domain,
+                           depth=depth_units, frame_number=number, stamp_domain=domain,
                            depth_stamp_ns=stamp_ns_from_ms(depth.get_timestamp()),
                            depth_frame_number=int(depth.get_frame_number()))
 
@@ -350,18 +350,22 @@ class RealSenseCamera:
         log.warning("%s: the recording names no depth scale; assuming %g m", self.source, DEFAULT_DEPTH_SCALE_M)
         return DEFAULT_DEPTH_SCALE_M
 
-    def _check_units(self, depth: Any) -> None:
-        """Warn once if a depth frame's units differ from camera_config.depth_scale_m (changed mid-stream)."""
-        if self._warned_units:
-            return
+    def _in_camera_units(self, depth: Any, raw: np.ndarray) -> np.ndarray:
+        """``raw`` (uint16) in camera_config.depth_scale_m units: a frame whose units changed mid-stream is
+        rescaled (beyond the uint16 range: no depth), with one warning, so a session keeps one depth scale."""
         try:
             units = float(depth.get_units())
         except RuntimeError:
-            return
-        if not math.isclose(units, self.camera_config.depth_scale_m, rel_tol=1e-5):
+            return raw
+        scale = self.camera_config.depth_scale_m
+        if math.isclose(units, scale, rel_tol=1e-5) or not (math.isfinite(units) and units > 0):
+            return raw
+        if not self._warned_units:
             self._warned_units = True
-            log.warning("%s: depth frame %d is in %g m units, camera_config says %g m", self.source,
-                        depth.get_frame_number(), units, self.camera_config.depth_scale_m)
+            log.warning("%s: depth frame %d is in %g m units, camera_config says %g m: rescaled", self.source,
+                        depth.get_frame_number(), units, scale)
+        rescaled = np.rint(raw.astype(np.float64) * (units / scale))
+        return np.where(rescaled <= 65535, rescaled, 0).astype(np.uint16)
 
 
 class _PlaybackStatus:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import multiprocessing
 import os
 from pathlib import Path
@@ -36,6 +37,8 @@ from glassnav.sim.geometry import build
 from glassnav.sim.scene import LIGHTING, Scene
 from glassnav.sim.simulate import Rig, poses, render_frame, write_png
 from glassnav.sim.views import facing_glass
+
+log = logging.getLogger("glassnav")
 
 SPLITS = ("train", "val", "test")
 LOW_LIGHT = ("dim", "dark")
@@ -80,6 +83,9 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
         raise ConfigError(f"{root}: no scenes to render (built-in scenes off and --generated 0?)")
     config = config or GlassnavConfig()
     assigned = assign_splits(scenes, seed=seed)
+    if empty := [split for split in splits if split not in assigned.values()]:
+        log.warning("%s: no scene falls in %s (%d scene(s) in all; splits are by scene)", root, "/".join(empty),
+                    len(scenes))
     for split in splits:
         for sub in SUBDIRS:
             (root / split / sub).mkdir(parents=True, exist_ok=True)
