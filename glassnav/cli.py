@@ -188,12 +188,11 @@ def _replay(args) -> int:
         config = dataclasses.replace(config, tracking=args.tracking)
     visualizer = None
     if args.rrd:
-        rrd = Path(args.rrd).absolute()
-        if rrd.suffix != ".rrd" or rrd.is_dir():
-            raise GlassnavError(f"--rrd {args.rrd}: expected a rerun recording file ending in .rrd")
-        if not rrd.parent.is_dir():
-            raise GlassnavError(f"--rrd {args.rrd}: no folder {rrd.parent} to write it in")
+        from glassnav.exports import check_output_file
+
+        check_output_file(args.rrd, ".rrd", "--rrd")
     from glassnav.readers import guess_reader, open_recording, rosbag
+    from glassnav.replay import check_outside_recording
 
     kind = args.reader or guess_reader(args.session)
     options = rosbag.options_from_args(args)
@@ -201,7 +200,10 @@ def _replay(args) -> int:
         raise GlassnavError(f"{args.session}: the ROS 2 bag options ({', '.join(sorted(options))}) apply to bags "
                             f"only; this is read as a {kind}")
     recording = open_recording(args.session, reader=kind, **options)
-    if args.rerun or args.rrd:  # opened only once the recording is known to be readable
+    for name, path in (("--out", args.out), ("--rrd", args.rrd)):
+        if path:
+            check_outside_recording(recording.path, path, name)
+    if args.rerun or args.rrd:  # opened only once the recording reads and no output lies inside it
         from glassnav.viz import make_visualizer
 
         # Replay is not a live loop: log every frame (no throttle) so the recording is complete; the
@@ -246,7 +248,8 @@ def _record(args) -> int:
         summary = record(args.out, camera, radar, max_frames=args.frames, max_seconds=args.seconds,
                          max_radar_age_ms=args.max_radar_age_ms)
     print(f"{summary.frames} frames written to {args.out} ({summary.camera_frames} camera frames, "
-          f"{summary.no_radar} without a recent radar frame, {summary.radar_untrusted} with untrusted radar); "
+          f"{summary.no_radar} without a recent radar frame, {summary.out_of_order} stamped out of order, "
+          f"{summary.radar_untrusted} with untrusted radar); "
           f"stopped by {summary.stopped_by}")
     return 0
 
@@ -266,15 +269,16 @@ def _demo(args) -> int:
     scene = resolve(args.scene or DEMO_SCENE)
     session = out / "session"
     if session.exists():
-        if not (session / DEMO_MARK).is_file():
+        if not _made_by_demo(out):
             raise GlassnavError(f"--out {out}: {session} exists and is not a session an earlier demo made; "
                                 f"choose another --out (a demo only replaces its own session)")
         import shutil
 
         shutil.rmtree(session)
     print(f"simulating scene '{scene.name}' ({scene.lighting}), at most {args.frames} frames -> {session}")
-    simulate_session(scene, session, max_frames=args.frames, progress=not args.quiet)
+    session.mkdir(parents=True)
     (session / DEMO_MARK).write_text("made by glassnav demo: the next demo into this folder replaces it\n")
+    simulate_session(scene, session, max_frames=args.frames, progress=not args.quiet)
     truth = load_map(session / "gt" / "map.npz")
     rows = []
     for name, no_glass in (("glassnav", False), ("depth-only", True)):
@@ -288,6 +292,21 @@ def _demo(args) -> int:
           "than a cell from any real one, over the observed free space)")
     print(f"\nnav2 maps: {out}/glassnav/map.yaml (glass kept) and {out}/depth-only/map.yaml (glass cleared)")
     return 0
+
+
+def _made_by_demo(out: Path) -> bool:
+    """Whether ``out/session`` is a demo's: it carries the demo's mark, or (a demo of an earlier version)
+    it is a simulated session (gt/scene.json) that ``out/glassnav/summary.json`` names as replayed."""
+    session = out / "session"
+    if (session / DEMO_MARK).is_file():
+        return True
+    try:
+        import json
+
+        replayed = json.loads((out / "glassnav" / "summary.json").read_text()).get("session")
+        return (session / "gt" / "scene.json").is_file() and Path(replayed).resolve() == session.resolve()
+    except (OSError, ValueError, TypeError, AttributeError):
+        return False
 
 
 def _simulate(args) -> int:

@@ -405,6 +405,17 @@ def atomic_write(path, write: Callable[[IO[bytes]], object]) -> Path:
     return path
 
 
+def check_output_file(path, suffix: str, name: str) -> Path:
+    """An output file path ending in ``suffix`` whose folder exists (InputError naming ``name`` else),
+    so a mistyped option never writes over something else."""
+    path = Path(path)
+    if path.suffix != suffix or path.is_dir():
+        raise InputError(f"{name} {path}: expected a file name ending in {suffix}")
+    if not path.absolute().parent.is_dir():
+        raise InputError(f"{name} {path}: no folder {path.absolute().parent} to write it in")
+    return path
+
+
 def write_json(path, data) -> Path:
     """``data`` as indented JSON, written atomically (:func:`atomic_write`)."""
     text = (json.dumps(data, indent=2) + "\n").encode()

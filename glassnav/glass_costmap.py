@@ -24,7 +24,7 @@ from glassnav.geometry import as_world_from_base, depth_points_world, segment_po
 from glassnav.glass_points import glass_points
 from glassnav.grid import OccupancyGrid, RadarBeam
 from glassnav.gridmap import GridMap
-from glassnav.inputs import check_rgb, depth_to_metres
+from glassnav.inputs import check_rgb, check_stamp, depth_to_metres
 from glassnav.placement import points_on_tracked_panes
 from glassnav.planes import Plane
 from glassnav.prior import prior_range, radar_prior, radar_roi
@@ -124,7 +124,7 @@ class GlassCostmap:
         to rgb, along camera z. radar: amplitude (num_points,), complex IQ (sweeps, num_points) or a
         RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose (the
         identity before the first). stamp_ns: the frame's time in integer ns (the visualizer's time line);
-        when given it must be after the last frame's, so a repeated or out-of-order frame is refused.
+        when given it must be after the last stamped frame's, so a repeated or out-of-order frame is refused.
         Raises InputError (the maps unchanged) when an argument is malformed.
 
         numpy's BLAS runs on one thread meanwhile: the matrices here are small, and an idle BLAS
@@ -140,7 +140,8 @@ class GlassCostmap:
         depth_m, nonfinite = depth_to_metres(depth, cfg.camera)
         profile = radar_stage.make_profile(radar, cfg.radar, background=self._background, name="radar")
         world_from_base = self._world_from_base if pose is None else as_world_from_base(pose)
-        stamp_ns = self._check_stamp(stamp_ns)
+        if stamp_ns is not None:
+            stamp_ns = check_stamp(stamp_ns, self._last_stamp_ns)
         clock.lap("validate")
 
         detection = radar_stage.find_peaks(profile, cfg.peaks, cfg.radar)
@@ -176,6 +177,8 @@ class GlassCostmap:
         # Everything that changes the costmap's state happens under the lock, so that a planner thread
         # reading a snapshot (grid_map, occupancy, costmap, export) sees whole frames only.
         with self._lock:
+            if stamp_ns is not None:  # again under the lock: another thread may have integrated a frame since
+                check_stamp(stamp_ns, self._last_stamp_ns)
             weight = glass.weights(cfg.grid.guessed_glass_weight)
             if self.tracker is not None and cfg.tracker.extend_with_mask:
                 points_world, normal_xy, weight = self._extend_tracked(
@@ -315,18 +318,6 @@ class GlassCostmap:
         cfg = self.config
         return radar_roi(cfg.camera, self._camera_from_radar, range_m, cfg.prior.beamwidth_deg or cfg.radar.beamwidth_deg,
                          cfg.prior.mode)
-
-    def _check_stamp(self, stamp_ns) -> int | None:
-        """None, or integer nanoseconds after the last frame integrated with a stamp (a repeated or
-        out-of-order frame would count its evidence twice or in the wrong order)."""
-        if stamp_ns is None:
-            return None
-        if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)) or stamp_ns < 0:
-            raise InputError(f"stamp_ns: expected None or integer nanoseconds >= 0, got {stamp_ns!r}")
-        if self._last_stamp_ns is not None and stamp_ns <= self._last_stamp_ns:
-            raise InputError(f"stamp_ns: {int(stamp_ns)} is not after the last frame's {self._last_stamp_ns}; a "
-                             "repeated or out-of-order frame is refused")
-        return int(stamp_ns)
 
     def _check_extent(self, scan, points_world: np.ndarray, world_from_base: np.ndarray) -> None:
         """Refuse a frame that would stretch the 2D map past ``grid.max_map_cells`` (a pose glitch)."""

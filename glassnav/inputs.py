@@ -68,3 +68,15 @@ def _check_size(shape: tuple[int, ...], camera: CameraConfig, name: str) -> None
     if tuple(shape) != (camera.height, camera.width):
         raise InputError(f"{name}: expected {camera.height} x {camera.width} (H x W) to match the camera "
                          f"intrinsics and the other image, got {shape[0]} x {shape[1]}")
+
+
+def check_stamp(stamp_ns: object, last_ns: int | None, name: str = "stamp_ns") -> int:
+    """Integer nanoseconds after ``last_ns`` (when given): a repeated or out-of-order frame would count
+    its evidence twice or in the wrong order. Raises InputError naming ``name``."""
+    if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)):
+        raise InputError(f"{name}: expected integer nanoseconds, got {stamp_ns!r}")
+    if last_ns is not None and stamp_ns <= last_ns:
+        raise InputError(f"{name}: {int(stamp_ns)} is not after the last frame's {last_ns}; a repeated or "
+                         "out-of-order frame is refused")
+    return int(stamp_ns)
+

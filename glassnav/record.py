@@ -159,17 +159,17 @@ def _loop(writer, flags, flags_file, camera, reader, stop, summary, start, clock
             return "end of input"
         summary.camera_frames += 1
         summary.stamp_domain = summary.stamp_domain or str(getattr(frame, "stamp_domain", "") or "")
+        if not writer.accepts(int(frame.stamp_ns)):
+            summary.out_of_order += 1  # a session's frames are in time order (a replay would skip it)
+            log.warning("camera frame stamped %d ns, not after the last frame written (%d ns): dropped",
+                        int(frame.stamp_ns), writer.last_stamp_ns)
+            continue
         radar = reader.latest()
         if radar is None or abs(arrived_ns - int(radar.stamp_ns)) > max_age_ns:
             summary.no_radar += 1
             continue
         trusted = radar_trusted(radar)
         summary.radar_untrusted += not trusted
-        if writer.count and int(frame.stamp_ns) <= writer.last_stamp_ns:
-            summary.out_of_order += 1  # a session's frames are in time order (a replay would skip it)
-            log.warning("camera frame stamped %d ns, not after the last frame written (%d ns): dropped",
-                        int(frame.stamp_ns), writer.last_stamp_ns)
-            continue
         # A signal only sets ``stop``: this frame is written whole before the loop looks again.
         index = writer.count
         writer.add(frame.rgb, frame.depth, np.asarray(radar.iq), None, stamp_ns=int(frame.stamp_ns))

@@ -72,9 +72,7 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     costmap = GlassCostmap(config, visualizer=visualizer)
     out = Path(out_dir)
     root = Path(session.path).resolve()
-    if root.is_dir() and (out.resolve() == root or root in out.resolve().parents):
-        raise InputError(f"--out {out}: inside the recording {root}; write the maps elsewhere (a replay never "
-                         f"writes into a recording)")
+    check_outside_recording(root, out, "--out")
     checkpoint = out / CHECKPOINT
     summary = ReplaySummary(session=str(root), reader=session.kind, segmenter=costmap.segmenter_source,
                             frames=len(session))
@@ -127,6 +125,17 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     summary.timing_ms = {k: _stats(v) for k, v in timings.items()}
     write_outputs(costmap, out, summary)
     return summary
+
+
+def check_outside_recording(recording, path, name: str) -> None:
+    """Refuse an output ``path`` inside a recording's folder: a session folder, or the folder of a
+    ROS 2 bag (its metadata.yaml beside the .db3 / .mcap given) — a replay never writes into one."""
+    root = Path(recording).resolve()
+    folder = root if root.is_dir() else root.parent if (root.parent / "metadata.yaml").is_file() else None
+    target = Path(path).resolve()
+    if folder is not None and (target == folder or folder in target.parents):
+        raise InputError(f"{name} {path}: inside the recording {folder}; write elsewhere (a replay never writes "
+                         f"into a recording)")
 
 
 def _resume_state(costmap: GlassCostmap, checkpoint: Path, recording: dict) -> dict:

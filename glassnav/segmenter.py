@@ -282,11 +282,9 @@ def export_onnx(path: str | os.PathLike, out: str | os.PathLike | None = None, c
     from glassnav.model import load_card, load_model
 
     path = Path(path)
-    out = Path(out) if out else path.with_suffix(".onnx")
-    if out.suffix != ".onnx" or out.is_dir():
-        raise InputError(f"--out {out}: expected an ONNX file name ending in .onnx")
-    if not out.parent.is_dir():
-        raise InputError(f"--out {out}: no folder {out.parent} to write it in")
+    from glassnav.exports import check_output_file
+
+    out = check_output_file(out if out else path.with_suffix(".onnx"), ".onnx", "--out")
     model = load_model(path).eval()
     card = _card_for(path, model, load_card)
     h, w = card["input_size"]

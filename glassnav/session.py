@@ -31,7 +31,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
-from glassnav.inputs import _check_size, check_rgb, is_uint16
+from glassnav.inputs import _check_size, check_rgb, check_stamp, is_uint16
 
 log = logging.getLogger("glassnav")
 
@@ -260,7 +260,10 @@ def _read_frames(path: Path, root: Path) -> list[FrameRecord]:
                            line=raw[:exc.start].count(b"\n") + 1) from None
     if text and not text.endswith(("\n", "\r")) and "\n" in text:
         head, _, tail = text.rpartition("\n")
-        if len(next(csv.reader([tail]), [])) < len(COLUMNS):  # a row whose write never finished (disk full, power)
+        # A row whose write never finished (disk full, power): SessionWriter ends every row with \r\n, so in
+        # its files any unterminated last row is cut off (even one cut inside its last cell); in files from
+        # elsewhere, one with too few cells.
+        if head.endswith("\r") or len(next(csv.reader([tail]), [])) < len(COLUMNS):
             log.warning("%s, line %d: the last row is cut off (a write that did not finish); read without it",
                         path, head.count("\n") + 2)
             text = head + "\n"
@@ -448,11 +451,16 @@ class SessionWriter:
                                "new folder", path=str(self.root)) from None
         for sub in ("rgb", "depth", "radar"):
             (self.root / sub).mkdir(exist_ok=True)
-        self._csv = open(self.root / "frames.csv", "a", newline="")
-        self._writer = csv.writer(self._csv)
-        self._rows_end = self._csv.tell()  # where the last complete row ends
+        # rows go straight to the file (no buffer), so a row that fails to write can be cut off exactly
+        self._fd = os.open(self.root / "frames.csv", os.O_WRONLY | os.O_APPEND | getattr(os, "O_BINARY", 0))
+        self._rows_end = os.lseek(self._fd, 0, os.SEEK_END)  # where the last complete row ends
+        self._unsynced: list[Path] = []  # files written since the last fsync
         self._last_stamp: int | None = None
         self.count = 0
+
+    def accepts(self, stamp_ns: int) -> bool:
+        """Whether a frame stamped ``stamp_ns`` comes after the last one written."""
+        return self._last_stamp is None or stamp_ns > self._last_stamp
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, radar: np.ndarray, world_from_base: np.ndarray | None = None,
             stamp_ns: int | None = None, gt_glass: np.ndarray | None = None) -> None:
@@ -471,32 +479,35 @@ class SessionWriter:
                              f"{radar.dtype} {radar.shape}")
         if world_from_base is not None:
             world_from_base = check_rigid(np.asarray(world_from_base, float), "world_from_base")
-        stamp = i * 50_000_000 if stamp_ns is None else stamp_ns
-        if isinstance(stamp, bool) or not isinstance(stamp, (int, np.integer)) or stamp < 0:
-            raise InputError(f"stamp_ns: expected an integer number of nanoseconds >= 0, got {stamp_ns!r}")
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            raise InputError(f"stamp_ns: {stamp} is not after the previous frame's {self._last_stamp}; a session's "
-                             f"frames are in time order")
+        stamp = check_stamp(i * 50_000_000 if stamp_ns is None else stamp_ns, self._last_stamp)
         depth_units = _depth_units(depth, self.camera.depth_scale_m)
-        _write_png(self.root / "rgb" / f"{name}.png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-        _write_png(self.root / "depth" / f"{name}.png", depth_units)
-        np.save(self.root / "radar" / f"{name}.npy", np.asarray(radar))
+        files = [self.root / "rgb" / f"{name}.png", self.root / "depth" / f"{name}.png",
+                 self.root / "radar" / f"{name}.npy"]
+        _write_png(files[0], cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        _write_png(files[1], depth_units)
+        np.save(files[2], radar, allow_pickle=False)
         if gt_glass is not None:
             (self.root / "gt" / "glass").mkdir(parents=True, exist_ok=True)
-            _write_png(self.root / "gt" / "glass" / f"{name}.png", np.asarray(gt_glass, bool).astype(np.uint8) * 255)
+            files.append(self.root / "gt" / "glass" / f"{name}.png")
+            _write_png(files[-1], np.asarray(gt_glass, bool).astype(np.uint8) * 255)
+        self._unsynced += files
         pose = [""] * 7
         if world_from_base is not None:
             m = np.asarray(world_from_base, float)
             pose = [f"{v:.9g}" for v in (*m[:3, 3], *matrix_to_quaternion(m[:3, :3]))]
+        text = io.StringIO()
+        csv.writer(text).writerow([i, stamp, f"rgb/{name}.png", f"depth/{name}.png", f"radar/{name}.npy", *pose])
+        row = text.getvalue().encode()
         try:
-            self._writer.writerow([i, int(stamp), f"rgb/{name}.png", f"depth/{name}.png", f"radar/{name}.npy", *pose])
-            self._csv.flush()
+            written = 0
+            while written < len(row):
+                written += os.write(self._fd, row[written:])
         except OSError:  # a full disk: cut the part of the row that reached the file, so the session still opens
             with contextlib.suppress(OSError):
-                self._csv.truncate(self._rows_end)
+                os.ftruncate(self._fd, self._rows_end)
             raise
-        self._rows_end = self._csv.tell()
-        self._last_stamp = int(stamp)
+        self._rows_end += len(row)
+        self._last_stamp = stamp
         self.count += 1
 
     @property
@@ -505,13 +516,28 @@ class SessionWriter:
         return self._last_stamp
 
     def close(self) -> None:
-        """Flush and close; every file written is on disk first (then frames.csv, which names them)."""
-        if not self._csv.closed:
-            self._csv.flush()
-            if hasattr(os, "sync"):
-                os.sync()
-            os.fsync(self._csv.fileno())
-            self._csv.close()
+        """Close; every file written, and the folders holding them, are on disk first, then frames.csv,
+        which names them (a power cut after close loses nothing)."""
+        if self._fd is None:
+            return
+        for path in self._unsynced:
+            with contextlib.suppress(OSError):
+                fd = os.open(path, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+        for folder in {p.parent for p in self._unsynced} | {self.root}:
+            with contextlib.suppress(OSError):  # folders cannot be opened for fsync on every OS
+                fd = os.open(folder, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+        self._unsynced = []
+        os.fsync(self._fd)
+        os.close(self._fd)
+        self._fd = None
 
     def __enter__(self) -> "SessionWriter":
         return self

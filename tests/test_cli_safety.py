@@ -35,10 +35,14 @@ def test_replay_never_writes_into_the_recording(session, capsys):
 
 def test_replay_rrd_must_be_an_rrd_and_is_opened_only_for_a_readable_recording(session, tmp_path, capsys):
     before = _files(session)
-    assert main(["-q", "replay", str(session), "--out", str(tmp_path / "o"), "--rrd", str(session / "frames.csv")]) == 2
-    assert "ending in .rrd" in capsys.readouterr().err
     keep = tmp_path / "keep.rrd"
     keep.write_bytes(b"an earlier recording")
+    assert main(["-q", "replay", str(session), "--out", str(session / "maps"), "--rrd", str(keep)]) == 2
+    assert keep.read_bytes() == b"an earlier recording"  # refused before the .rrd was opened
+    assert main(["-q", "replay", str(session), "--out", str(tmp_path / "o"), "--rrd", str(session / "r.rrd")]) == 2
+    assert "--rrd" in capsys.readouterr().err and not (session / "r.rrd").exists()
+    assert main(["-q", "replay", str(session), "--out", str(tmp_path / "o"), "--rrd", str(session / "frames.csv")]) == 2
+    assert "ending in .rrd" in capsys.readouterr().err
     assert main(["-q", "replay", str(tmp_path / "nosuch"), "--out", str(tmp_path / "o"), "--rrd", str(keep)]) == 2
     assert keep.read_bytes() == b"an earlier recording" and _files(session) == before
 
@@ -59,6 +63,8 @@ def test_train_never_writes_over_a_run(tmp_path, capsys):
     (run / "best.safetensors").write_bytes(b"the best weights so far")
     assert main(["-q", "train", str(tmp_path / "data"), "--out", str(run)]) == 2
     assert "holds a training run (best.safetensors)" in capsys.readouterr().err
+    assert main(["-q", "train", str(tmp_path / "data"), "--out", str(run), "--resume"]) == 2
+    assert "no last.pt to resume from" in capsys.readouterr().err
     assert (run / "best.safetensors").read_bytes() == b"the best weights so far"
 
 
@@ -74,6 +80,11 @@ def test_simulate_never_renders_over_a_dataset(tmp_path, capsys):
     assert _files(root) == before
     assert main(["-q", "simulate", "--dataset", str(tmp_path / "e"), "--no-builtin", "--generated", "0"]) == 2
     assert "no scenes to render" in capsys.readouterr().err
+    own = tmp_path / "own" / "train" / "images"  # the reference layout without a manifest: a user's own frames
+    own.mkdir(parents=True)
+    (own / "real_0001.png").write_bytes(b"a user's frame")
+    assert main(args[:3] + [str(tmp_path / "own")] + args[4:]) == 2
+    assert "already holds a dataset" in capsys.readouterr().err and not (tmp_path / "own" / "manifest.json").exists()
 
 
 def test_a_path_the_command_cannot_use_is_named(tmp_path, capsys):
@@ -143,3 +154,16 @@ def test_scoring_against_another_scene_and_an_empty_split_are_warned_about(sessi
     messages = [r.getMessage() for r in caplog.records]
     assert any("simulated from scene 'pane_room', not 'glass_door_corridor'" in m for m in messages)
     assert any("no scene falls in val/test (1 scene(s) in all" in m for m in messages)
+
+
+def test_replay_never_writes_into_a_bag_folder_given_its_storage_file(tmp_path):
+    from glassnav.errors import InputError
+    from glassnav.replay import replay
+    from tests.test_rosbag import standard_bag
+
+    folder = standard_bag(3).write(tmp_path / "bag")
+    storage = next(p for p in sorted(Path(folder).iterdir()) if p.suffix in (".mcap", ".db3"))
+    before = _files(Path(folder))
+    with pytest.raises(InputError, match="inside the recording"):
+        replay(storage, folder, progress=False)
+    assert _files(Path(folder)) == before

@@ -128,7 +128,7 @@ def test_stamps_must_be_integer_and_increasing_and_a_refused_one_leaves_the_map(
     first.world_from_base[0, 3] += 100.0  # the result's pose is a copy: the costmap's last pose stays
     before = _snapshot(costmap)
     for stamp, message in ((1000, "not after the last frame's 1000"), (999, "not after"), ("abc", "integer"),
-                           (float("nan"), "integer"), (1.5, "integer"), (-5, "integer"), (True, "integer")):
+                           (float("nan"), "integer"), (1.5, "integer"), (True, "integer")):
         with pytest.raises(InputError, match=f"stamp_ns: .*{message}"):
             costmap.update(rgb, depth, iq, pose, stamp_ns=stamp)
     assert _same(_snapshot(costmap), before) and costmap.frames == 1

@@ -367,6 +367,8 @@ def test_a_stream_that_keeps_sending_unusable_framesets_times_out():
         def try_wait_for_frames(self, ms):
             time.sleep(0.005)
             Pipeline.n += 1
+            if Pipeline.n > 1000:  # read() never gave up: fail instead of hanging the suite
+                raise AssertionError("read() ignored its deadline")
             return True, ColourOnly(Pipeline.n)
 
     camera = object.__new__(RealSenseCamera)

@@ -158,3 +158,6 @@ def test_the_demo_runs_again_into_its_own_folder(tmp_path, capsys):
     with pytest.raises(SystemExit, match="2"):  # refused by the argument parser, before anything is deleted
         main(["-q", "demo", "--out", str(tmp_path / "demo"), "--frames", "0"])
     assert (tmp_path / "demo" / "session" / DEMO_MARK).is_file()
+    (tmp_path / "demo" / "session" / DEMO_MARK).unlink()  # a demo folder from before the mark: still its own,
+    assert main(["-q", "demo", "--out", str(tmp_path / "demo"), "--frames", "3"]) == 0  # as its summary.json says
+    assert len(list((tmp_path / "demo" / "session" / "rgb").glob("*.png"))) == 3

@@ -185,7 +185,8 @@ def test_frames_come_back_bit_for_bit(tmp_path, plugin):
         assert frame.radar.dtype == np.float64 and np.array_equal(frame.radar, amplitude.astype(np.float64))
         assert np.array_equal(frame.world_from_base, pose_matrix(*pose)) and frame.gt_glass is None
     assert rec.stats() == {"colour": 3, "frames": 3, "colour_no_depth": 0, "colour_no_radar": 0, "depth": 3,
-                           "depth_unmatched": 0, "radar": 3, "radar_unmatched": 0, "no_pose": 0, "unreadable": {},
+                           "depth_unmatched": 0, "radar": 3, "radar_unmatched": 0, "no_pose": 0, "repeated_stamps": 0,
+                           "unreadable": {},
                            "depth_topic": TOPICS.depth, "depth_aligned_here": False, "pose_source": "odom"}
 
 
@@ -244,6 +245,14 @@ def test_float_depth_big_endian_and_row_padding(tmp_path):
     assert np.array_equal(frames[0].depth, expected0)
     assert np.array_equal(frames[1].depth, content(1)[1])
     assert np.array_equal(frames[2].depth, content(2)[1]) and np.array_equal(frames[2].rgb, content(2)[0])
+
+
+def test_a_colour_image_published_twice_is_one_frame(tmp_path):
+    bag = standard_bag(3)
+    bag.add(TOPICS.colour, image_msg(stamp(1), content(1)[0], "rgb8"))  # the same stamp again
+    rec = open_rosbag(bag.write(tmp_path / "bag"))
+    assert [f.stamp_ns for f in rec.frames()] == [stamp(0), stamp(1), stamp(2)]
+    assert rec.stats()["repeated_stamps"] == 1 and rec.stats()["colour"] == 4
 
 
 def test_sync_counts_what_matches_nothing(tmp_path):

@@ -1,4 +1,5 @@
 import json
+import os
 import re
 from pathlib import Path
 
@@ -61,8 +62,8 @@ def test_writer_never_overwrites_a_session(tmp_path):
 def test_writer_refuses_what_it_could_not_read_back_and_writes_nothing_for_it(tmp_path):
     camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)
     rgb, depth, radar = np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4), np.uint16), np.ones(200)
-    bad = [({"stamp_ns": 1.7e18}, "stamp_ns: expected an integer"), ({"stamp_ns": -5}, "stamp_ns: expected an integer"),
-           ({"stamp_ns": 100}, "stamp_ns: 100 is not after the previous frame's 100"),
+    bad = [({"stamp_ns": 1.7e18}, "stamp_ns: expected integer nanoseconds"), ({"stamp_ns": 50}, "not after"),
+           ({"stamp_ns": 100}, "stamp_ns: 100 is not after the last frame's 100"),
            ({"rgb": np.full((2, 4, 3), 0.5, np.float32)}, "rgb: expected dtype uint8"),
            ({"rgb": np.zeros((3, 4, 3), np.uint8)}, "rgb: expected 2 x 4"),
            ({"depth": np.zeros((2, 5), np.uint16)}, "depth: expected 2 x 4"),
@@ -83,27 +84,32 @@ def test_writer_refuses_what_it_could_not_read_back_and_writes_nothing_for_it(tm
 
 
 def test_a_row_cut_off_by_a_full_disk_is_taken_back_and_the_session_opens(tmp_path, monkeypatch):
+    import glassnav.session as session_module
+
     camera = CameraConfig(width=4, height=2, fx=2.0, fy=2.0, cx=2.0, cy=1.0)
     frame = (np.zeros((2, 4, 3), np.uint8), np.zeros((2, 4), np.uint16), np.ones(200))
+    real_write = os.write
+
+    def disk_fills(fd, data):  # the first 12 bytes of the row reach the disk, then it is full
+        real_write(fd, data[:12])
+        raise OSError(28, "No space left on device")
+
     with SessionWriter(tmp_path / "s", camera, RadarConfig(), np.eye(4), np.eye(4)) as w:
         for i in range(3):
             w.add(*frame, stamp_ns=i)
-        real = w._writer
-
-        class HalfRow:  # the disk fills up in the middle of the row
-            def writerow(self, row):
-                w._csv.write(",".join(str(c) for c in row)[:12])
-                w._csv.flush()
-                raise OSError(28, "No space left on device")
-
-        w._writer = HalfRow()
-        with pytest.raises(OSError):
+        monkeypatch.setattr(session_module.os, "write", disk_fills)
+        with pytest.raises(OSError, match="No space left"):
             w.add(*frame, stamp_ns=3)
-        w._writer = real
-    assert len(Session.open(tmp_path / "s")) == 3
-    with open(tmp_path / "s" / "frames.csv", "a") as f:  # a power cut in the middle of a row: the reader copes
-        f.write("3,3,rgb/000003.png,dep")
-    assert len(Session.open(tmp_path / "s")) == 3
+        monkeypatch.setattr(session_module.os, "write", real_write)
+        w.add(*frame, world_from_base=from_xy_yaw(1.0, 2.0, 0.7), stamp_ns=4)  # space again: after the whole rows
+    session = Session.open(tmp_path / "s")
+    assert [r.stamp_ns for r in session.records] == [0, 1, 2, 4] and [r.index for r in session.records] == [0, 1, 2, 3]
+    data = (tmp_path / "s" / "frames.csv").read_bytes()
+    last = data.rstrip(b"\r\n").rsplit(b"\r\n", 1)[-1]
+    assert len(last.split(b",")) == 12 and len(last.split(b",")[-1]) > 3  # the last cell holds qw, a number
+    for cut in (b"3,3,rgb/000003.png,dep", last[:-3]):  # a power cut in a row, or inside its last cell (qw)
+        (tmp_path / "s" / "frames.csv").write_bytes(data + cut)
+        assert len(Session.open(tmp_path / "s")) == 4
 
 
 def test_two_writers_never_share_a_folder(tmp_path, monkeypatch):

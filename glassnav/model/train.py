@@ -293,6 +293,9 @@ def train(config: TrainConfig) -> dict[str, Any]:
     if held and not config.resume:
         raise ConfigError(f"--out {out}: holds a training run ({', '.join(held)}); continue it with --resume or "
                           f"choose another --out (a run is never overwritten)")
+    if held and "last.pt" not in held:
+        raise ConfigError(f"--out {out}: holds best.safetensors but no last.pt to resume from; choose another --out "
+                          f"(a run is never overwritten)")
     d, device = _setup_dist(config)
     if d.main:
         out.mkdir(parents=True, exist_ok=True)

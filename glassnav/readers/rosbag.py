@@ -434,6 +434,11 @@ class RosbagRecording:
         colour = scan.stamps(topics.colour)
         depth, radar = scan.stamps(self.depth_topic), scan.stamps(topics.radar)
         colour = colour[np.argsort(colour[:, 0], kind="stable")] if len(colour) else colour
+        n_colour = len(colour)
+        repeated = int((np.diff(colour[:, 0]) <= 0).sum()) if len(colour) else 0
+        if repeated:  # the same stamp twice (a republished image): the first is kept, as in a session
+            colour = colour[np.r_[True, np.diff(colour[:, 0]) > 0]]
+            log.warning("%s: %d colour message(s) repeat an earlier one's stamp; left out", self.path, repeated)
         d_idx = nearest(colour[:, 0], depth[:, 0], tol_ns)
         r_idx = nearest(colour[:, 0], radar[:, 0], tol_ns)
         ok = (d_idx >= 0) & (r_idx >= 0)
@@ -447,11 +452,12 @@ class RosbagRecording:
                                        (self.depth_topic, int(depth[di, 1])), (topics.radar, int(radar[ri, 1])),
                                        int(depth[di, 0]), int(radar[ri, 0]), pose))
         self._stats = {
-            "colour": int(len(colour)), "frames": len(self._plan),
+            "colour": int(n_colour), "frames": len(self._plan),
             "colour_no_depth": int((d_idx < 0).sum()), "colour_no_radar": int((r_idx < 0).sum()),
             "depth": int(len(depth)), "depth_unmatched": int(len(depth) - len(set(d_idx[ok].tolist()))),
             "radar": int(len(radar)), "radar_unmatched": int(len(radar) - len(set(r_idx[ok].tolist()))),
-            "no_pose": int(no_pose), "unreadable": dict(scan.unreadable), "depth_topic": self.depth_topic,
+            "no_pose": int(no_pose), "repeated_stamps": repeated, "unreadable": dict(scan.unreadable),
+            "depth_topic": self.depth_topic,
             "depth_aligned_here": self.align, "pose_source": self.pose_source,
         }
         if not self._plan:

@@ -76,9 +76,11 @@ def simulate_dataset(root: str | os.PathLike, scenes: list[Scene], frames_per_sc
     if not splits or set(splits) - set(SPLITS):
         raise ConfigError(f"splits: expected some of {SPLITS}, got {splits!r}")
     root = Path(root)
-    if (root / "manifest.json").exists():
-        raise ConfigError(f"{root}: already holds a dataset (manifest.json); choose another folder (a dataset is "
-                          f"never rendered over)")
+    held = [str(root / split / "images") for split in SPLITS if any((root / split / "images").glob("*"))]
+    if (root / "manifest.json").exists() or held:
+        what = "manifest.json" if (root / "manifest.json").exists() else ", ".join(held)
+        raise ConfigError(f"{root}: already holds a dataset ({what}); choose another folder (a dataset is never "
+                          f"rendered over)")
     if not scenes:
         raise ConfigError(f"{root}: no scenes to render (built-in scenes off and --generated 0?)")
     config = config or GlassnavConfig()
