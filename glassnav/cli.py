@@ -10,10 +10,11 @@ import os
 import sys
 from pathlib import Path
 
-from glassnav.config import non_negative_int, positive_float, positive_int
+from glassnav.config import _cli_number, non_negative_int, positive_float, positive_int
 from glassnav.errors import GlassnavError
 
 ALL_SPLITS = "train,val,test"  # simulate --splits: every split (glassnav.sim.dataset.SPLITS)
+at_least_two = _cli_number(int, lambda v: v >= 2, "an integer >= 2")  # bench --frames: timings need two
 DEMO_MARK = "made-by-glassnav-demo"  # in the session a demo simulated: only such a session is replaced
 
 
@@ -138,7 +139,7 @@ def _parser(command: str | None = None) -> argparse.ArgumentParser:
     p.set_defaults(func=_export_onnx)
 
     p = sub.add_parser("bench", help="time the update stage by stage beside OctoMap, and the simulator")
-    p.add_argument("--frames", type=positive_int, default=12)
+    p.add_argument("--frames", type=at_least_two, default=12, help="frames per timing (at least 2)")
     p.add_argument("--repeats", type=positive_int, default=10)
     p.add_argument("--only", choices=("core", "model", "tracking", "maps", "scale", "render"), help="run one part only")
     p.add_argument("--out", help="Markdown file whose sections to rewrite (e.g. docs/benchmarks.md); figures go "

@@ -111,6 +111,7 @@ def test_a_path_the_command_cannot_use_is_named(tmp_path, capsys):
     ["evaluate", "d", "--threads", "-1"],
     ["train", "d", "--num-workers", "-1"],
     ["bench", "--repeats", "0"],
+    ["bench", "--frames", "1"],
 ])
 def test_bad_numbers_are_usage_errors(args, capsys):
     with pytest.raises(SystemExit) as info:
