@@ -117,7 +117,7 @@ class GlassCostmap:
 
     # ---- the one verb ----------------------------------------------------------------------------
     def update(self, rgb: np.ndarray, depth: np.ndarray, radar: object, pose: object = None,
-               stamp_ns: int | None = None) -> FrameResult:
+               stamp_ns: int | None = None, index: int | None = None) -> FrameResult:
         """Integrate one frame.
 
         rgb: uint8 (H, W, 3). depth: uint16 in ``camera.depth_scale_m`` units or float metres, aligned
@@ -125,15 +125,17 @@ class GlassCostmap:
         RangeProfile. pose: world_from_base as 4x4 or (x, y, yaw); None keeps the last pose (the
         identity before the first). stamp_ns: the frame's time in integer ns (the visualizer's time line);
         when given it must be after the last stamped frame's, so a repeated or out-of-order frame is refused.
+        index: the frame's number in its recording, for the visualizer's frame time line (default: the
+        count of frames integrated, which differs once a frame was skipped).
         Raises InputError (the maps unchanged) when an argument is malformed.
 
         numpy's BLAS runs on one thread meanwhile: the matrices here are small, and an idle BLAS
         thread pool spins on the cores the network needs (on 2 cores it tripled the segmenter's time).
         """
         with _blas_one_thread():
-            return self._update(rgb, depth, radar, pose, stamp_ns)
+            return self._update(rgb, depth, radar, pose, stamp_ns, index)
 
-    def _update(self, rgb, depth, radar, pose, stamp_ns) -> FrameResult:
+    def _update(self, rgb, depth, radar, pose, stamp_ns, index) -> FrameResult:
         cfg = self.config
         clock = _Clock()
         rgb = check_rgb(rgb, cfg.camera)
@@ -216,7 +218,7 @@ class GlassCostmap:
         result = FrameResult(mask, prior, detection, range_m, points_world.astype(np.float32), glass.plane,
                              world_from_base.copy(), scan.valid_fraction, nonfinite, clock.laps, tuple(tracks), depth_m)
         if self.visualizer.enabled:
-            self._visualize(rgb, depth_m, result, stamp_ns)
+            self._visualize(rgb, depth_m, result, stamp_ns, self.frames - 1 if index is None else int(index))
         return result
 
     # ---- stages that need the object's state -----------------------------------------------------
@@ -335,14 +337,15 @@ class GlassCostmap:
         cam = self.config.camera
         return depth_points_world(depth_m, cam, world_from_camera, self.config.voxel.stride_for(cam.fx))
 
-    def _visualize(self, rgb: np.ndarray, depth_m: np.ndarray, result: FrameResult, stamp_ns: int | None) -> None:
+    def _visualize(self, rgb: np.ndarray, depth_m: np.ndarray, result: FrameResult, stamp_ns: int | None,
+                   index: int) -> None:
         """Hand the frame to the visualizer; map snapshots are made only if it logs them."""
         maps = {}
         if self.grid is not None:
             maps["glass_map"] = self.grid.to_map
         if self.depth_only is not None:
             maps["depth_only_map"] = self.depth_only.to_map
-        self.visualizer.log_frame(self.frames - 1, rgb, depth_m, result, self.config, stamp_ns=stamp_ns,
+        self.visualizer.log_frame(index, rgb, depth_m, result, self.config, stamp_ns=stamp_ns,
                                   tracks=self.tracker.confirmed() if self.tracker is not None else None,
                                   voxels=self.voxels, **maps)
 

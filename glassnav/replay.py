@@ -174,7 +174,8 @@ def _apply(costmap: GlassCostmap, frame, strict: bool, summary: ReplaySummary, s
         where = {"index": frame.index, **frame.where}
         if isinstance(frame, FrameFailure):
             raise frame.error
-        result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns)
+        result = costmap.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base, frame.stamp_ns,
+                                index=frame.index)
     except GlassnavError as exc:
         if strict:
             raise

@@ -54,6 +54,8 @@ def load_state(costmap, path) -> dict:
                 new.restore(meta["tracker"] or {"next_id": 0, "tracks": []})
             else:
                 state = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith(name + "/")}
+                if not state and name == "depth_only":  # kept only to show beside the map (a viewer is
+                    continue  # attached now, not when the checkpoint was saved): it starts empty
                 if not state:
                     raise CheckpointError(f"{path}: holds no {name} state, which this costmap keeps")
                 new.restore(state)

@@ -93,8 +93,9 @@ class RerunVisualizer:
 
     Frames arriving faster than ``max_rate_hz`` (by ``clock``, seconds) are skipped; the maps are still
     logged on every ``map_every_n``-th skipped frame so they never go stale, and the trajectory keeps
-    every pose. ``maps_every_logged``: the maps (the costliest entities) go with every Nth logged frame
-    only, for recordings of long replays. Logging only queues data for rerun's background sender: it never waits on the viewer.
+    every pose. ``maps_every_logged``: the maps (the costliest entities: both grids and the voxel map)
+    go with every Nth logged frame only, for recordings of long replays. Logging only queues data for
+    rerun's background sender: it never waits on the viewer.
     Call :meth:`close` (or use ``with``) to flush the recording before reading the ``.rrd``.
     """
 
@@ -158,7 +159,7 @@ class RerunVisualizer:
             logged_maps = maps_given and self._skipped_in_row % self.map_every_n == 0
             if logged_maps:
                 self._set_time(index, stamp_ns)
-                self._log_maps(glass_map, depth_only_map)
+                self._log_maps(glass_map, depth_only_map, frame.voxels)
             self._last = (frame, False, logged_maps)
             return False
         self._last_logged_s = now
@@ -177,9 +178,9 @@ class RerunVisualizer:
         world_from_radar = world_from_camera @ np.asarray(config.camera_from_radar, dtype=np.float64)
         self._log_camera(world_from_camera, rgb, depth_m, result.glass_mask, result.radar_prior)
         self._log_radar(world_from_radar, result, config.radar.beamwidth_deg)
-        self._log_world(result.glass_points_world, tracks, voxels)
+        self._log_world(result.glass_points_world, tracks)
         if maps:
-            self._log_maps(glass_map, depth_only_map)
+            self._log_maps(glass_map, depth_only_map, voxels)
         self.frames_logged += 1
         self._last = (frame, True, maps)
 
@@ -194,7 +195,7 @@ class RerunVisualizer:
                     self._log_full(frame, maps=True)
                 elif not maps_logged:
                     self._set_time(frame.index, frame.stamp_ns)
-                    self._log_maps(frame.glass_map, frame.depth_only_map)
+                    self._log_maps(frame.glass_map, frame.depth_only_map, frame.voxels)
                 self._last = None
             self.rec.flush()
             self.rec.disconnect()
@@ -211,6 +212,8 @@ class RerunVisualizer:
         self.rec.set_time(FRAME_TIMELINE, sequence=int(index))
         if stamp_ns is not None:
             self.rec.set_time(TIME_TIMELINE, timestamp=np.datetime64(int(stamp_ns), "ns"))
+        else:  # no stamp: not on the time line at all, rather than at the last frame's time
+            self.rec.disable_timeline(TIME_TIMELINE)
 
     def _log_static(self, config) -> None:
         log_static(self.rec, config)
@@ -229,17 +232,18 @@ class RerunVisualizer:
         cone_range_m = result.detection.range_m or float(profile.distances_m[-1])
         log_radar_cone(self.rec, cone_range_m, beamwidth_deg, hit=result.detection.range_m is not None)
 
-    def _log_world(self, glass_points_world, tracks, voxels) -> None:
+    def _log_world(self, glass_points_world, tracks) -> None:
         log_trajectory(self.rec, np.asarray(self._positions))
         log_glass_points(self.rec, glass_points_world)
         if tracks is not None:
             log_glass_planes(self.rec, [np.asarray(t.quad_world(), dtype=np.float32) for t in tracks])
+
+    def _log_maps(self, glass_map, depth_only_map, voxels=None) -> None:
+        """The maps, the costliest entities: the two grids and the voxel map."""
         if voxels is not None:
             if hasattr(voxels, "occupied"):  # a VoxelMap
                 voxels = (*voxels.occupied(), voxels.config.resolution_m)
             log_voxels(self.rec, voxels, self.voxel_size_m)
-
-    def _log_maps(self, glass_map, depth_only_map) -> None:
         for path_3d, path_2d, grid in ((MAP_GLASS_AWARE, IMAGE_MAP_GLASS_AWARE, glass_map),
                                        (MAP_DEPTH_ONLY, IMAGE_MAP_DEPTH_ONLY, depth_only_map)):
             if callable(grid):  # a snapshot made only now that it is logged
@@ -255,7 +259,8 @@ def log_static(rec, config) -> None:
 
     cam = config.camera
     rec.log(WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    rec.log(CAMERA, rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx, cam.cy],
+    # OpenCV puts pixel centres at integers, rerun at +0.5: the same principal point is cx + 0.5 there
+    rec.log(CAMERA, rr.Pinhole(focal_length=[cam.fx, cam.fy], principal_point=[cam.cx + 0.5, cam.cy + 0.5],
                                width=cam.width, height=cam.height, camera_xyz=rr.ViewCoordinates.RDF,
                                image_plane_distance=0.5), static=True)
     rec.log(CAMERA, rr.AnnotationContext([(0, "background", (0, 0, 0, 0)),
@@ -387,9 +392,11 @@ def log_grid_map(rec, path: str, grid, as_grid_map: bool = True) -> None:
     """A GridMap placed in the world (rr.GridMap), or as a 2D image with north up when unavailable."""
     import rerun as rr
 
-    rgba = np.ascontiguousarray(map_rgba(grid))
+    # rerun draws an image's row 0 at the top, as GridMap does (its translation is the lower-left corner):
+    # rows reversed, so row 0 of the map (the origin, lowest y) is the bottom row.
+    rgba = np.ascontiguousarray(map_rgba(grid)[::-1])
     if not as_grid_map:
-        rec.log(path, rr.Image(np.ascontiguousarray(rgba[::-1]), color_model="RGBA"))
+        rec.log(path, rr.Image(rgba, color_model="RGBA"))
         return
     height, width = rgba.shape[:2]
     rec.log(path, rr.GridMap(data=rgba.tobytes(),

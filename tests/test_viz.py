@@ -15,9 +15,9 @@ W, H = 160, 120
 
 PER_FRAME = [viz.CAMERA, viz.CAMERA_RGB, viz.CAMERA_GLASS_MASK, viz.CAMERA_RADAR_PRIOR, viz.CAMERA_DEPTH,
              viz.RADAR, viz.RADAR_CONE, viz.RADAR_PROFILE, viz.RANGE_STRONGEST, viz.RANGE_PRIOR,
-             viz.TRAJECTORY, viz.GLASS_POINTS, viz.GLASS_PLANES, viz.VOXELS]
-MAPS = [viz.MAP_GLASS_AWARE, viz.MAP_DEPTH_ONLY] if hasattr(rr, "GridMap") else \
-    [viz.IMAGE_MAP_GLASS_AWARE, viz.IMAGE_MAP_DEPTH_ONLY]
+             viz.TRAJECTORY, viz.GLASS_POINTS, viz.GLASS_PLANES]
+MAPS = ([viz.MAP_GLASS_AWARE, viz.MAP_DEPTH_ONLY] if hasattr(rr, "GridMap") else
+        [viz.IMAGE_MAP_GLASS_AWARE, viz.IMAGE_MAP_DEPTH_ONLY]) + [viz.VOXELS]  # the maps: with every Nth frame
 
 
 class Pane:
@@ -141,6 +141,42 @@ def test_maps_fall_back_to_images_north_up(frames, tmp_path):
     assert (image[::-1] == viz.map_rgba(glass_map)).all()  # the top image row is the highest world y
 
 
+@pytest.mark.skipif(not hasattr(rr, "GridMap"), reason="rerun without GridMap")
+def test_grid_maps_lie_in_the_world_with_row_0_at_the_origin(frames, tmp_path):
+    """rerun draws a GridMap's first data row at the top (its translation is the lower-left corner), so
+    the map goes in with its rows reversed: the map's row 0, at the origin's y, is the last data row."""
+    glass_map = frames[-1][4]
+    path = tmp_path / "grid_maps.rrd"
+    rec = rr.RecordingStream("glassnav_test")
+    rec.save(str(path))
+    rec.set_time(viz.FRAME_TIMELINE, sequence=0)
+    viz.log_grid_map(rec, viz.MAP_GLASS_AWARE, glass_map)
+    rec.flush()
+    rec.disconnect()
+    data = np.asarray(_last_row(path, viz.MAP_GLASS_AWARE, "GridMap:data")[0], np.uint8)
+    height, width = glass_map.shape
+    assert (data.reshape(height, width, 4)[::-1] == viz.map_rgba(glass_map)).all()
+    corner = _last_row(path, viz.MAP_GLASS_AWARE, "GridMap:translation")[0]
+    assert np.allclose(corner[:2], glass_map.origin_xy_m)
+
+
+def test_the_frame_time_line_carries_the_recordings_frame_number(tmp_path):
+    """A replay that skips a broken frame: the frames after it keep their own numbers."""
+    from glassnav.config import GlassnavConfig, ModelConfig
+    from glassnav.replay import replay
+    from glassnav.sim.library import builtin
+    from glassnav.sim.simulate import simulate_session
+
+    session = simulate_session(builtin("pane_room"), tmp_path / "s", size=(80, 60), max_frames=6)
+    (session / "rgb" / "000002.png").write_bytes(b"not a png")
+    vis = viz.RerunVisualizer(rrd_path=tmp_path / "r.rrd", max_rate_hz=0)
+    with vis:
+        replay(session, tmp_path / "out", config=GlassnavConfig(model=ModelConfig(path="none")), progress=False,
+               visualizer=vis)
+    frames_of, _ = _read_rrd(tmp_path / "r.rrd")
+    assert frames_of[viz.CAMERA_RGB] == [0, 1, 3, 4, 5]
+
+
 def test_throttle_skips_fast_frames_but_keeps_maps_fresh(frames, tmp_path):
     ticks = iter(np.arange(20) * 0.25)  # 4 frames a second against a 1 Hz limit
     path = tmp_path / "throttled.rrd"
@@ -177,3 +213,22 @@ def test_blueprint_builds_both_layouts():
 
     assert isinstance(viz.blueprint(True), rrb.Blueprint)
     assert isinstance(viz.blueprint(False), rrb.Blueprint)
+
+
+def test_a_viewer_attached_on_resume_starts_its_depth_only_map_empty(tmp_path):
+    """The checkpoint was saved without a viewer (so without the depth-only map kept to show beside the
+    map): resuming with one works, and the map is the uninterrupted run's."""
+    from glassnav.config import GlassnavConfig, ModelConfig
+    from glassnav.exports import load_map
+    from glassnav.replay import replay
+    from glassnav.sim.library import builtin
+    from glassnav.sim.simulate import simulate_session
+
+    session = simulate_session(builtin("pane_room"), tmp_path / "s", size=(80, 60), max_frames=6)
+    config = GlassnavConfig(model=ModelConfig(path="none"))
+    replay(session, tmp_path / "full", config=config, progress=False)
+    replay(session, tmp_path / "out", config=config, progress=False, checkpoint_every=3)
+    with viz.RerunVisualizer(rrd_path=tmp_path / "r.rrd", max_rate_hz=0) as vis:
+        summary = replay(session, tmp_path / "out", config=config, progress=False, visualizer=vis, resume=True)
+    assert summary.resumed_from == 6
+    assert np.array_equal(load_map(tmp_path / "out" / "map.npz").log_odds, load_map(tmp_path / "full" / "map.npz").log_odds)
