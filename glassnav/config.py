@@ -173,8 +173,8 @@ class ModelConfig:
     models/glassformer_b0_fast (the radar prior alone, with a warning, where it is not installed);
     ``'none'``: the radar prior is the glass mask.
 
-    The shipped model is the default: over every built-in scene and lighting it holds 96.0 % of the
-    glass against the prior's 87.1 %, with 1.9 % against 1.4 % false obstacles (docs/benchmarks.md).
+    The shipped model is the default: over every built-in scene and lighting it holds more of the
+    glass than the radar prior alone (docs/benchmarks.md, "Map quality").
     """
 
     path: str = "default"

@@ -267,7 +267,7 @@ def list_models(pattern: str = "*") -> list[str]:
 
 #: Preprocessing of the original weights as they were trained: RGB scaled by 1/255, no mean/std, the
 #: longest side to 402 and zero padding to 402 x 402, centred. (The reference's real-time node feeds BGR
-#: and squeezes frames square, weaknesses the architecture facts list.)
+#: and squeezes frames square; glassnav does neither.)
 REFERENCE_INPUT = dict(input_size=[402, 402], rgb_order="rgb", scale=1 / 255, mean=None, std=None,
                        resize="letterbox")
 #: Our CPU-fast variants, trained from scratch: RGB scaled by 1/255, no mean/std (nothing pretrained
