@@ -135,7 +135,10 @@ class OccupancyGrid:
         # float32 can round a sensor a hair inside the window's edge onto the cell past it.
         np.clip(cols, 0, win.shape[1] - 1, out=cols)
         np.clip(rows, 0, win.shape[0] - 1, out=rows)
-        free.ravel()[rows.ravel() * win.shape[1] + cols.ravel()] = True
+        # A ray clears the cells it passes, not the one it ends in (as nav2's and OctoMap's ray casts):
+        # a ray without a hit may end on a surface past obstacle_max_range_m, which it must not clear.
+        passed = (rows != rows[:, -1:]) | (cols != cols[:, -1:])
+        free.ravel()[(rows * win.shape[1] + cols)[passed]] = True
         ends = win.index(scan.end_xy_m[scan.hit])
         hit[ends[:, 0], ends[:, 1]] = True
         return free & ~hit, hit

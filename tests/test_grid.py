@@ -90,6 +90,19 @@ def test_free_end_clears_without_marking():
     assert (m.log_odds < 0).sum() >= 18  # about 1 m of 5 cm cells
 
 
+def test_a_ray_never_clears_the_cell_it_ends_in():
+    """A ray without a hit ends on what it saw past obstacle_max_range_m (a wall 4.6 m away, driving
+    off): the wall's cell keeps what nearer frames said of it; the cells before it are cleared."""
+    grid = OccupancyGrid(CFG, glass=False)
+    for _ in range(3):
+        grid.integrate(_scan(4.02), np.zeros((0, 3)), None)
+    assert _state(grid, 4.02) == OCCUPIED
+    for _ in range(10):
+        grid.integrate(Scan(np.array([-0.58, 0.02]), np.array([[4.02, 0.02]]), np.array([False]), 1.0),
+                       np.zeros((0, 3)), None)
+    assert _state(grid, 4.02) == OCCUPIED and _state(grid, 3.97) == FREE and _state(grid, -0.3) == FREE
+
+
 def _beam(ranges):
     return RadarBeam(origin_m=np.array([0.02, 0.02, 0.3]), boresight=np.array([1.0, 0.0, 0.0]),
                      ranges_m=tuple(ranges), min_range_m=0.76, max_range_m=12.0)
