@@ -72,8 +72,8 @@ class OccupancyGrid:
         forget = np.zeros((0, 2)) if forget_xy_m is None or not self.glass_enabled else np.asarray(forget_xy_m)
         release = self.glass_enabled and beam is not None and len(beam.ranges_m) > 0
         extent = [scan.sensor_xy_m[None], scan.end_xy_m, glass_xy, forget]
-        if release:
-            extent.append(beam.origin_m[None, :2] + beam.boresight[None, :2] * beam.max_range_m)
+        if release:  # every cell the release may lower: the cone of feet, release_lateral_m around it
+            extent.append(self._release_reach(beam))
         pts = np.concatenate(extent)
         if len(pts) == 1 and not len(scan.end_xy_m):
             return
@@ -142,6 +142,19 @@ class OccupancyGrid:
         ends = win.index(scan.end_xy_m[scan.hit])
         hit[ends[:, 0], ends[:, 1]] = True
         return free & ~hit, hit
+
+    def _release_reach(self, beam: RadarBeam) -> np.ndarray:
+        """Points (N, 2) whose bounding box holds every cell ``_release`` may lower: the radar, its
+        release cone's edges and axis at max range, each widened by release_lateral_m."""
+        cfg = self.config
+        axis = beam.boresight[:2] / max(float(np.hypot(*beam.boresight[:2])), 1e-9)
+        ends = [beam.origin_m[:2], beam.origin_m[:2] + beam.max_range_m * axis]  # the arc bulges past its chord
+        for angle in (-math.radians(cfg.release_cone_deg), math.radians(cfg.release_cone_deg)):
+            c, s = math.cos(angle), math.sin(angle)
+            ends.append(beam.origin_m[:2] + beam.max_range_m * np.array([c * axis[0] - s * axis[1],
+                                                                          s * axis[0] + c * axis[1]]))
+        pad = cfg.release_lateral_m
+        return np.array([e + (dx, dy) for e in ends for dx in (-pad, pad) for dy in (-pad, pad)])
 
     def _release(self, win: "_Window", beam: RadarBeam) -> None:
         """Lower the glass evidence of held cells that the radar should see and sees past.

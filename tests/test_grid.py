@@ -134,6 +134,28 @@ def test_glass_is_released_only_when_the_radar_sees_past_it():
     assert _state(grid, 2.02) == FREE
 
 
+def test_release_reaches_both_sides_of_a_tile_boundary_with_no_depth():
+    """A frame with no depth at all (dark, glare): the window still holds the cells either side of the
+    specular point, here across the tile boundary at y = 0, and the same 10 cells are released as away
+    from it."""
+    released = []
+    for sy in (0.0, -20.01):
+        grid = OccupancyGrid(CFG, glass=True)
+        ys = np.arange(-1.0, 1.0, 0.01)
+        pane = np.stack([np.full_like(ys, 2.025), sy + ys, np.full_like(ys, 0.5)], 1)
+        empty = Scan(np.array([0.0, sy]), np.zeros((0, 2)), np.zeros(0, bool), 1.0)
+        for _ in range(3):
+            grid.integrate(empty, pane, None, np.array([1.0, 0.0]))
+        beam = RadarBeam(np.array([0.0, sy, 0.5]), np.array([1.0, 0.0, 0.0]), (4.0,), 0.76, 12.25)
+        for _ in range(5):
+            grid.integrate(empty, np.zeros((0, 3)), beam)
+        m = grid.to_map()
+        rows, cols = np.nonzero(m.observed & (m.glass < 3 * CFG.glass_hit - 1e-6))  # lowered by the release
+        released.append(np.round(m.center_of(rows, cols)[:, 1] - sy, 3).tolist())
+    for cells in released:  # +-0.25 m of the specular point (y = 0): 10 cells of 5 cm, on both sides
+        assert len(cells) == 10 and min(cells) < -0.2 and max(cells) > 0.2
+
+
 def test_release_ignores_glass_outside_the_central_beam():
     grid = OccupancyGrid(CFG, glass=True)
     side = np.array([[2.02, 1.52, 0.5]])  # 37 degrees off the boresight
