@@ -294,7 +294,8 @@ def tracking_markdown(result: dict, command: str) -> str:
     verdict = "met" if ratio <= 2.0 else "NOT met"
     lines = ["## Pane tracker and 3D voxel map", "", f"Command: `{command}`  ", f"Machine: {machine()}  ",
              f"Date: {datetime.date.today().isoformat()}", "",
-             f"Per-frame cost on the core benchmark's {result['frames']} frames (640 x 480), medians:", "",
+             f"Per-frame cost on the core benchmark's {result['frames']} frames (640 x 480), medians, in a run "
+             f"of its own (so not the core table's figures):", "",
              "| step | ms | goal |", "| --- | --- | --- |",
              f"| pane tracker (`tracking` stage: plane fits, association, filters, pane rasterisation) | "
              f"{result['tracking_ms']:.2f} | 2 ms: {'met' if result['tracking_ms'] <= 2.0 else 'NOT met'} |",
@@ -307,7 +308,9 @@ def tracking_markdown(result: dict, command: str) -> str:
              f"Glass recall (share of ground-truth glass cells marked occupied, one-cell tolerance) and false "
              f"obstacles (occupied cells away from every ground-truth obstacle, over observed free cells) of each "
              f"built-in scene replayed at {result['size']} with the radar prior as the glass mask, without and "
-             f"with the tracker:", "",
+             f"with the tracker. These count every ground-truth cell (`glassnav.metrics`); the map-quality "
+             f"section counts only the cells the camera could observe (`glassnav.evaluation.map_metrics`), so "
+             f"its figures differ:", "",
              "| scene | frames | recall, no tracker | recall, tracker | false obstacles, no tracker | "
              "false obstacles, tracker |", "| --- | --- | --- | --- | --- | --- |"]
     for name, row in result["scenes"].items():

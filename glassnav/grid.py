@@ -137,8 +137,10 @@ class OccupancyGrid:
         np.clip(rows, 0, win.shape[0] - 1, out=rows)
         # A ray clears the cells it passes, not the one it ends in (as nav2's and OctoMap's ray casts):
         # a ray without a hit may end on a surface past obstacle_max_range_m, which it must not clear.
-        passed = (rows != rows[:, -1:]) | (cols != cols[:, -1:])
-        free.ravel()[(rows * win.shape[1] + cols)[passed]] = True
+        cells = rows * win.shape[1] + cols
+        flat = np.zeros(free.size + 1, bool)  # the last slot takes the samples in a ray's own end cell
+        flat[np.where(cells != cells[:, -1:], cells, free.size)] = True
+        free = flat[:-1].reshape(win.shape)
         ends = win.index(scan.end_xy_m[scan.hit])
         hit[ends[:, 0], ends[:, 1]] = True
         return free & ~hit, hit
