@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import os
 import sys
@@ -302,8 +303,6 @@ def _made_by_demo(out: Path) -> bool:
     if (session / DEMO_MARK).is_file():
         return True
     try:
-        import json
-
         replayed = json.loads((out / "glassnav" / "summary.json").read_text()).get("session")
         return (session / "gt" / "scene.json").is_file() and Path(replayed).resolve() == session.resolve()
     except (OSError, ValueError, TypeError, AttributeError):

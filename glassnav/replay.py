@@ -76,7 +76,7 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     checkpoint = out / CHECKPOINT
     summary = ReplaySummary(session=str(root), reader=session.kind, segmenter=costmap.segmenter_source,
                             frames=len(session))
-    recording = {"path": str(Path(session.path).resolve()), "reader": session.kind, "frames": len(session)}
+    recording = {"path": str(root), "reader": session.kind, "frames": len(session)}
     progress_state = {"consumed": 0, "timings": {}, "statuses": {}, "integrated": 0, "skipped": []}
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -66,9 +66,9 @@ def infer_mit_variant(mit_state_dict: Mapping[str, torch.Tensor], prefix: str = 
 def infer_architecture(state_dict: Mapping[str, torch.Tensor]) -> dict:
     """The ``architecture`` dict of a whole model's state_dict (our names): class, encoder, decoder width,
     radar stages. SegFormerHF's names (``segformer.encoder.*``, ``decode_head.*``) give a SegFormerHF."""
-    if "decode_head.linear_c.0.proj.weight" in state_dict:
+    if (first := state_dict.get("decode_head.linear_c.0.proj.weight")) is not None:
         return {"class": "SegFormerHF", "encoder": infer_mit_variant(state_dict, prefix="segformer.encoder."),
-                "decoder_width": int(state_dict["decode_head.linear_c.0.proj.weight"].shape[0])}
+                "decoder_width": int(first.shape[0])}
     encoder = infer_mit_variant(state_dict, prefix="encoder.encoder.")
     width_key = "mlps.0.weight" if "mlps.0.weight" in state_dict else "fuse.weight"
     if width_key not in state_dict:
@@ -191,9 +191,9 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
     ``model.default_card``); an original GlassFormer ``.pt`` / ``.pth`` (a state_dict, possibly wrapped
     as ``{'state_dict': ...}`` or ``{'model': ...}``, encoder in transformers 4.x or 5.x names); the
     original code's RGB-only baseline (transformers ``SegformerForSemanticSegmentation`` with one label,
-    4.x or 5.x names), giving a SegFormerHF; and encoder-only files (transformers ``SegformerModel`` 4.x / 5.x, with or without an ``encoder.`` /
-    ``segformer.encoder.`` prefix, or NVlabs ``mit_b*.pth``), which give a GlassFormer with a fresh
-    decoder. The variant is inferred from shapes unless ``variant`` (a registered name or b0..b5) is
+    4.x or 5.x names), giving a SegFormerHF; and encoder-only files (transformers ``SegformerModel``
+    4.x / 5.x, with or without an ``encoder.`` / ``segformer.encoder.`` prefix, or NVlabs
+    ``mit_b*.pth``), which give a GlassFormer with a fresh decoder. The variant is inferred from shapes unless ``variant`` (a registered name or b0..b5) is
     given. Any mismatch raises ModelError naming the missing and unexpected keys.
     """
     path = Path(path)

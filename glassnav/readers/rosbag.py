@@ -435,9 +435,10 @@ class RosbagRecording:
         depth, radar = scan.stamps(self.depth_topic), scan.stamps(topics.radar)
         colour = colour[np.argsort(colour[:, 0], kind="stable")] if len(colour) else colour
         n_colour = len(colour)
-        repeated = int((np.diff(colour[:, 0]) <= 0).sum()) if len(colour) else 0
+        later = np.r_[True, np.diff(colour[:, 0]) > 0] if len(colour) else np.zeros(0, bool)
+        repeated = int((~later).sum())
         if repeated:  # the same stamp twice (a republished image): the first is kept, as in a session
-            colour = colour[np.r_[True, np.diff(colour[:, 0]) > 0]]
+            colour = colour[later]
             log.warning("%s: %d colour message(s) repeat an earlier one's stamp; left out", self.path, repeated)
         d_idx = nearest(colour[:, 0], depth[:, 0], tol_ns)
         r_idx = nearest(colour[:, 0], radar[:, 0], tol_ns)
