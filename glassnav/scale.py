@@ -35,11 +35,15 @@ def rss_bytes() -> int:
 
 
 def long_session(costmap: GlassCostmap, segment: list, total: int, shift_m: float, window: int = 500,
-                 marks: tuple[int, ...] = CHECKPOINTS) -> list[dict]:
+                 marks: tuple[int, ...] = CHECKPOINTS, reference: GlassCostmap | None = None) -> list[dict]:
     """Feed ``total`` frames by tiling ``segment`` (SimFrames), each pass shifted ``shift_m`` along
     world x. At every mark: frames so far, median update ms over the last ``window`` frames, RSS, the
-    grid's memory, its tiles and the area they cover."""
-    rows, times = [], []
+    grid's memory, its tiles and the area they cover, and the pane tracks held.
+
+    reference: a second costmap fed the same frames unshifted (its map stops growing after one pass),
+    each update right after the session's. The machine's load changes over minutes and moves both
+    alike, so the ratio of the two medians (``vs_reference``) shows what the session's growth costs."""
+    rows, times, ref_times = [], [], []
     shift = np.eye(4)
     for i in range(total):
         k, f = divmod(i, len(segment))
@@ -48,13 +52,22 @@ def long_session(costmap: GlassCostmap, segment: list, total: int, shift_m: floa
         t0 = time.perf_counter()
         costmap.update(frame.rgb, frame.depth, frame.radar, shift @ frame.world_from_base)
         times.append((time.perf_counter() - t0) * 1e3)
+        if reference is not None:
+            t0 = time.perf_counter()
+            reference.update(frame.rgb, frame.depth, frame.radar, frame.world_from_base)
+            ref_times.append((time.perf_counter() - t0) * 1e3)
         if i + 1 in marks:
             gc.collect()
             grid = costmap.grid
             tile_m = grid.config.tile_cells * grid.config.resolution_m
-            rows.append({"frames": i + 1, "update_ms": float(np.median(times[-window:])), "rss_mb": rss_bytes() / 2**20,
-                         "grid_mb": grid.memory_bytes() / 2**20, "tiles": grid.tile_count,
-                         "tile_area_m2": grid.tile_count * tile_m ** 2})
+            row = {"frames": i + 1, "update_ms": float(np.median(times[-window:])), "rss_mb": rss_bytes() / 2**20,
+                   "grid_mb": grid.memory_bytes() / 2**20, "tiles": grid.tile_count,
+                   "tile_area_m2": grid.tile_count * tile_m ** 2,
+                   "tracks": len(costmap.tracker.tracks) if costmap.tracker is not None else 0}
+            if reference is not None:
+                row["reference_ms"] = float(np.median(ref_times[-window:]))
+                row["vs_reference"] = row["update_ms"] / row["reference_ms"]
+            rows.append(row)
     return rows
 
 
@@ -103,19 +116,21 @@ def bench_scale(total: int = 20000, segment_frames: int = 60, size: tuple[int, i
            "total": total}
     # Each case in a process of its own: freed tiles stay in the allocator's heap, so a case run after
     # the route would reuse them and show the route's RSS (and the big map +0 MB).
-    out["route"] = _fresh_process(_session_case, scene.name, size, segment_frames, total, shift_m, marks)
+    out["route"] = _fresh_process(_session_case, scene.name, size, segment_frames, total, shift_m, marks, True)
     out["loop"] = _fresh_process(_session_case, scene.name, size, segment_frames, min(total, 10000), 0.0,
-                                 tuple(m for m in marks if m <= 10000))
+                                 tuple(m for m in marks if m <= 10000), False)
     out["big_map"] = _fresh_process(big_map_cost)
     return out
 
 
-def _session_case(scene_name: str, size, segment_frames: int, total: int, shift_m: float, marks) -> list[dict]:
+def _session_case(scene_name: str, size, segment_frames: int, total: int, shift_m: float, marks,
+                  with_reference: bool) -> list[dict]:
     from glassnav.evaluation import render_frames, rig_config
     from glassnav.sim.library import builtin
 
     rig, segment = render_frames(builtin(scene_name), size, segment_frames)
-    return long_session(GlassCostmap(rig_config(rig)), segment, total, shift_m, marks=marks)
+    reference = GlassCostmap(rig_config(rig)) if with_reference else None
+    return long_session(GlassCostmap(rig_config(rig)), segment, total, shift_m, marks=marks, reference=reference)
 
 
 def _fresh_process(fn, *args):
@@ -131,24 +146,40 @@ def scale_markdown(result: dict, command: str, machine: str, date: str) -> str:
              f"`{result['scene']}` ({result['size']}, radar prior as the mask): `route` shifts each pass "
              f"{result['shift_m']:.1f} m along x, so the robot keeps mapping new corridor; `loop` drives round the "
              "same corridor (glassnav/scale.py explains why it is tiled). Update time: median of the last 500 "
-             "frames; RSS: the whole process, each session and the big map in a fresh one (Python, numpy, open3d "
-             "and the rendered frames included).", "",
-             "| session | frames | update ms | RSS MB | grid MB | tiles | area of the tiles m^2 |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             "frames. Reference: a second costmap in the route's process fed the same frames without the shift "
+             "(so its map stops growing), each update right after the route's; `vs reference` is the ratio of the "
+             "two medians, which the machine's load, changing over minutes, moves much less than either. RSS: the "
+             "whole process, each session and the big map in a fresh one (Python, numpy, open3d, the rendered "
+             "frames and the route's reference included).", "",
+             "| session | frames | update ms | reference ms | vs reference | RSS MB | grid MB | tiles | "
+             "area of the tiles m^2 | pane tracks |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for kind in ("route", "loop"):
         for r in result[kind]:
-            lines.append(f"| {kind} | {r['frames']} | {r['update_ms']:.2f} | {r['rss_mb']:.0f} | {r['grid_mb']:.1f} | "
-                         f"{r['tiles']} | {r['tile_area_m2']:.0f} |")
+            ref = (f"{r['reference_ms']:.2f} | {r['vs_reference']:.3f}" if "reference_ms" in r else "- | -")
+            lines.append(f"| {kind} | {r['frames']} | {r['update_ms']:.2f} | {ref} | {r['rss_mb']:.0f} | "
+                         f"{r['grid_mb']:.1f} | {r['tiles']} | {r['tile_area_m2']:.0f} | {r.get('tracks', '-')} |")
     route, loop = result["route"], result["loop"]
     if len(route) >= 2:
-        growth = route[-1]["update_ms"] / route[0]["update_ms"]
+        if "vs_reference" in route[0]:
+            growth = route[-1]["vs_reference"] / route[0]["vs_reference"]
+            what = "against the reference, "
+        else:
+            growth = route[-1]["update_ms"] / route[0]["update_ms"]
+            what = ""
         per_m2 = (route[-1]["grid_mb"] - route[0]["grid_mb"]) * 2**20 / max(1.0, route[-1]["tile_area_m2"]
                                                                           - route[0]["tile_area_m2"])
-        lines += ["", f"Per-frame time at {route[-1]['frames']} frames against {route[0]['frames']}: {growth:.2f}x "
-                  f"(flat: {'yes' if growth <= 1.2 else 'NO'}). Grid memory grows with the area mapped, "
+        lines += ["", f"Per-frame time {what}at {route[-1]['frames']} frames against {route[0]['frames']}: "
+                  f"{growth:.2f}x (flat, 1.2x or less: {'yes' if growth <= 1.2 else 'NO'}). Grid memory grows with the area mapped, "
                   f"{per_m2:.0f} bytes per m^2 of allocated tiles, and not with the frames: in the loop it is "
                   f"{loop[0]['grid_mb']:.1f} MB after {loop[0]['frames']} frames and {loop[-1]['grid_mb']:.1f} MB "
-                  f"after {loop[-1]['frames']}."]
+                  f"after {loop[-1]['frames']}. The route's pane tracks pile up as its map does; a frame "
+                  "works only on those within its reach (the tracker keeps each track's line between frames)."]
+        if len(loop) >= 2:
+            times = [r["update_ms"] for r in loop]
+            lines[-1] += (f" The loop's map stops growing after its first pass, yet its update time ranged "
+                          f"{min(times):.2f} to {max(times):.2f} ms ({max(times) / min(times):.2f}x) over its marks: "
+                          "the machine's noise in the `update ms` column.")
     b = result["big_map"]
     lines += ["", f"A {b['side_m']:.0f} m x {b['side_m']:.0f} m map at {b['resolution_m']} m ({b['cells'] / 1e6:.0f} M "
               f"cells, {b['tiles']} tiles, every tile allocated): grid {b['grid_mb']:.0f} MB (RSS +{b['rss_mb']:.0f} MB), "

@@ -12,6 +12,7 @@ t(theta) = (-sin theta, cos theta), extent s in [s0, s1] along t and z in [z0, z
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -254,7 +255,11 @@ class GlassPlaneTracker:
         self.removed: list[Track] = []  # tracks deleted or released by the last update
         self._next_id = 0
         self.frame = 0  # updates so far
-        self._geometry: np.ndarray | None = None  # (N, 4) theta, d, s0, s1 of self.tracks, after the last update
+        # Per track, aligned with self.tracks and kept up to date by update(), so a frame costs what the
+        # panes within its reach cost, not every pane of a long session: (N, 4) theta, d, s0, s1 and
+        # (N,) tentative. None: rebuilt from self.tracks when next needed (after restore).
+        self._geometry: np.ndarray | None = None
+        self._tentative: np.ndarray | None = None
 
     def state(self) -> dict:
         """The live tracks as plain data (JSON-able) for a checkpoint."""
@@ -276,20 +281,20 @@ class GlassPlaneTracker:
                                 past_feet_s=[float(v) for v in t.get("past_feet_s", [])],
                                 radar_hits=int(t["radar_hits"]), last_hit_frame=int(t.get("last_hit_frame", 0))))
         self.tracks, self.removed, self._next_id = tracks, [], int(state["next_id"])
-        self.frame, self._geometry = int(state.get("frame", 0)), None
+        self.frame, self._geometry, self._tentative = int(state.get("frame", 0)), None, None
 
     def confirmed(self, near_xy: tuple[float, float] | None = None, within_m: float | None = None) -> list[Track]:
         """Confirmed tracks; with ``near_xy`` only those whose pane comes within ``within_m`` of it."""
         if near_xy is None or within_m is None:
             return [t for t in self.tracks if t.status == "confirmed"]
-        near = _near(self._geometry_of_tracks(), near_xy, within_m)
-        return [t for t, n in zip(self.tracks, near) if n and t.status == "confirmed"]
+        near = np.flatnonzero(_near(self._geometry_of_tracks(), near_xy, within_m))
+        return [t for t in (self.tracks[i] for i in near) if t.status == "confirmed"]
 
     def _geometry_of_tracks(self) -> np.ndarray:
-        """(N, 4) theta, d, s0, s1 of every track, computed once per update."""
+        """(N, 4) theta, d, s0, s1 of every track."""
         if self._geometry is None or len(self._geometry) != len(self.tracks):
-            self._geometry = np.array([(t.kf.x[0, 0], t.kf.x[1, 0], t.extent[0], t.extent[1]) for t in self.tracks],
-                                      np.float64).reshape(-1, 4)
+            self._geometry = np.array([_geometry_row(t) for t in self.tracks], np.float64).reshape(-1, 4)
+            self._tentative = np.array([t.status == "tentative" for t in self.tracks], bool)
         return self._geometry
 
     def update(self, measurements: list[PlaneMeasurement], view: View | None = None,
@@ -307,12 +312,12 @@ class GlassPlaneTracker:
         # so the per-frame cost follows the panes nearby, not every pane of a long session. A pane
         # out of reach does not move (it is static), it only waits.
         self.frame += 1
+        geometry = self._geometry_of_tracks()
         if view is None:
-            active = list(self.tracks)
+            near = np.arange(len(self.tracks))
         else:
-            reach = view.max_range_m + cfg.max_extent_gap_m
-            near = _near(self._geometry_of_tracks(), view.sensor_xy, reach)
-            active = [t for t, n in zip(self.tracks, near) if n]
+            near = np.flatnonzero(_near(geometry, view.sensor_xy, view.max_range_m + cfg.max_extent_gap_m))
+        active = [self.tracks[i] for i in near]
         for tr in active:
             # The noise is the pane's, about its centre s_c along the line: turning the line by dtheta
             # there moves its offset from the world origin by s_c dtheta (d = n(theta) . p_c).
@@ -334,9 +339,11 @@ class GlassPlaneTracker:
             for tr in active:
                 if tr.status == "confirmed":
                     self._radar_update(tr, radar, coarse_edges)
+        # Only the tracks in reach changed this frame; a tentative one out of reach may only age out.
         self.removed = []
-        live = []
-        for tr in self.tracks:
+        keep = np.ones(len(self.tracks), bool)
+        for i in np.union1d(near, np.flatnonzero(self._tentative)):
+            tr = self.tracks[i]
             if tr.status == "tentative" and tr.hits >= cfg.confirm_hits:
                 tr.status = "confirmed"
             limit = cfg.delete_misses if tr.status == "confirmed" else cfg.tentative_misses
@@ -346,12 +353,20 @@ class GlassPlaneTracker:
             # would never count its misses, and a long session would pile them up).
             if tr.status == "tentative" and self.frame - tr.last_hit_frame >= cfg.tentative_max_age_frames:
                 tr.status = "deleted"
-            (self.removed if tr.status in ("deleted", "released") else live).append(tr)
+            if tr.status in ("deleted", "released"):
+                self.removed.append(tr)
+                keep[i] = False
+            geometry[i] = _geometry_row(tr)
+            self._tentative[i] = tr.status == "tentative"
         for tr in new:  # with confirm_hits 1 a track is confirmed by the frame that starts it
             if tr.hits >= cfg.confirm_hits:
                 tr.status = "confirmed"
-        self.tracks = live + new
-        self._geometry = None
+        if self.removed:
+            self.tracks = list(itertools.compress(self.tracks, keep))
+            geometry, self._tentative = geometry[keep], self._tentative[keep]
+        self.tracks += new
+        self._geometry = np.concatenate([geometry, np.array([_geometry_row(t) for t in new]).reshape(-1, 4)])
+        self._tentative = np.concatenate([self._tentative, [t.status == "tentative" for t in new]]).astype(bool)
         return list(self.tracks)
 
     # ---- steps -----------------------------------------------------------------------------------
@@ -472,6 +487,10 @@ class GlassPlaneTracker:
         tr.kf.x[0, 0] = wrap(tr.kf.x[0, 0])
         _keep_ends(tr, ends)
         tr.radar_hits += 1
+
+
+def _geometry_row(tr: Track) -> tuple[float, float, float, float]:
+    return tr.kf.x[0, 0], tr.kf.x[1, 0], tr.extent[0], tr.extent[1]
 
 
 def _keep_ends(tr: Track, ends_xy) -> None:

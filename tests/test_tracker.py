@@ -247,3 +247,46 @@ def test_a_measurement_of_part_of_a_pane_never_shrinks_its_extent(rng):
     tracker.update(measure_planes(part, SENSOR, tracker.config), VIEW)
     assert track.extent[0] <= full[0] + 0.02 and track.extent[1] >= full[1] - 0.02
     assert track.extent[1] - track.extent[0] >= full[1] - full[0] - 0.04
+
+
+def _drive_past_panes(tracker, rng, frames=240, drop_caches=False):
+    """A robot driving along x past panes on both sides, with clutter (tentative tracks that age out),
+    panes that vanish (deleted by misses) and a radar that sometimes sees past one (released).
+    Returns the tracker's state after every frame."""
+    # theta, d, centre x: panes 1.5 m left (normal -y) and right (normal +y) of the path, in turn
+    panes = [(math.pi / 2 if k % 2 else -math.pi / 2, -1.5, 1.2 * k) for k in range(40)]
+    states = []
+    for f in range(frames):
+        x = 0.2 * f
+        view = View((x, 0.0), 0.0, math.radians(87), 6.0)
+        meas = []
+        for k, (theta, d, cx) in enumerate(panes):
+            if abs(cx - x) < 3.0 and not (k % 7 == 3 and f > 5 * k) and rng.random() < 0.8:
+                meas.append(measurement(theta + rng.normal(0, 0.01), d + rng.normal(0, 0.02),
+                                        s=tuple(np.sort(rng.uniform(-0.5, 0.5, 2)) + (cx if theta < 0 else -cx))))
+        if rng.random() < 0.3:  # clutter
+            meas.append(measurement(rng.uniform(-math.pi, math.pi), rng.uniform(1.0, 4.0)))
+        ahead = (x + 1.0, 1.5 if f % 2 else -1.5)
+        radar = beam((x, 0.0), ahead, [8.0]) if f % 11 == 0 else None
+        if drop_caches:
+            tracker._geometry = tracker._tentative = None  # rebuilt from the tracks, as every frame once did
+        tracker.update(meas, view, radar)
+        states.append((tracker.state(), sorted(t.id for t in tracker.removed)))
+    return states
+
+
+def test_tracks_out_of_reach_cost_nothing_and_change_nothing():
+    """The per-track arrays kept between frames (so a frame costs what the panes in reach cost)
+    give exactly the tracks that rebuilding them every frame gives, over a drive past 40 panes."""
+    kept = GlassPlaneTracker(TrackerConfig())
+    rebuilt = GlassPlaneTracker(TrackerConfig())
+    a = _drive_past_panes(kept, np.random.default_rng(5))
+    b = _drive_past_panes(rebuilt, np.random.default_rng(5), drop_caches=True)
+    assert a == b
+    final, _ = a[-1]
+    statuses = [t["status"] for t in final["tracks"]]
+    assert statuses.count("confirmed") >= 20  # most panes were confirmed and kept once passed
+    assert any(removed for _, removed in a)  # clutter aged out or panes were deleted on the way
+    geometry = np.array([(t.kf.x[0, 0], t.kf.x[1, 0], t.extent[0], t.extent[1]) for t in kept.tracks])
+    assert np.array_equal(kept._geometry, geometry)
+    assert list(kept._tentative) == [t.status == "tentative" for t in kept.tracks]
