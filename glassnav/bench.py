@@ -229,11 +229,11 @@ def _bench_octomap(frames: list, config: GlassnavConfig, stride: int = 1) -> dic
     for f in frames:
         cloud, origin = depth_cloud_world(f.depth, config, f.world_from_base, stride)
         t0 = time.perf_counter()
-        tree.insertPointCloud(cloud, origin, max_range=config.grid.raytrace_max_range_m)
+        tree.insertPointCloud(cloud, origin, max_range=config.grid.obstacle_max_range_m)
         times.append((time.perf_counter() - t0) * 1e3)
         points.append(len(cloud))
     return {"insert_ms": float(np.median(times)), "points": int(np.median(points)),
-            "resolution_m": config.grid.resolution_m, "max_range_m": config.grid.raytrace_max_range_m,
+            "resolution_m": config.grid.resolution_m, "max_range_m": config.grid.obstacle_max_range_m,
             "stride": stride, "frames": len(frames), "version": getattr(pyoctomap, "__version__", "?")}
 
 
@@ -315,9 +315,13 @@ def tracking_markdown(result: dict, command: str) -> str:
              "false obstacles, tracker |", "| --- | --- | --- | --- | --- | --- |"]
     for name, row in result["scenes"].items():
         a, b = row["prior"], row["prior_tracker"]
-        lines.append(f"| {name} | {row['frames']} | {a['glass_recall']:.1%} | {b['glass_recall']:.1%} | "
-                     f"{a['false_obstacles']:.1%} | {b['false_obstacles']:.1%} |")
+        lines.append(f"| {name} | {row['frames']} | {_share(a['glass_recall'])} | {_share(b['glass_recall'])} | "
+                     f"{_share(a['false_obstacles'])} | {_share(b['false_obstacles'])} |")
     return "\n".join(lines + [""])
+
+
+def _share(x: float) -> str:
+    return "-" if x != x else f"{x:.1%}"  # NaN: nothing to count (a scene without glass)
 
 
 def machine() -> str:

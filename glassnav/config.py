@@ -37,6 +37,13 @@ def _default_base_from_camera() -> list[list[float]]:
             [0.0, 0.0, 0.0, 1.0]]
 
 
+#: Largest image side glassnav accepts anywhere (a small file or a config can ask for gigabytes).
+MAX_IMAGE_SIDE = 8192
+#: Largest A121 frame, sweeps_per_frame x num_points values.
+MAX_RADAR_POINTS = 65535
+SPEED_OF_LIGHT_M_S = 299_792_458.0
+
+
 @dataclass
 class CameraConfig:
     """Pinhole intrinsics of the colour image (depth is aligned to it). Defaults: a D455 at 640x480."""
@@ -53,7 +60,11 @@ class CameraConfig:
 
     def validate(self) -> None:
         _integers(self, "width", "height")
+        _finite(self)
         _positive(self, "width", "height", "fx", "fy", "depth_scale_m", "max_depth_m")
+        if max(self.width, self.height) > MAX_IMAGE_SIDE:
+            raise ConfigError(f"camera.width x camera.height must be at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE}, "
+                              f"got {self.width} x {self.height} pixels")
         if not 0.0 <= self.min_depth_m < self.max_depth_m:
             raise ConfigError(f"camera.min_depth_m must be in [0, max_depth_m), got {self.min_depth_m}")
 
@@ -82,8 +93,19 @@ class RadarConfig:
     def validate(self) -> None:
         _integers(self, "start_point", "num_points", "step_length", "profile", "sweeps_per_frame", "hwaas",
                   "receiver_gain")
+        _finite(self)
         _positive(self, "num_points", "step_length", "base_step_length_m", "sweeps_per_frame",
                   "beamwidth_deg", "prf_hz")
+        if not self.beamwidth_deg < 180.0:
+            raise ConfigError(f"radar.beamwidth_deg must be below 180, got {self.beamwidth_deg}")
+        if self.num_points * self.sweeps_per_frame > MAX_RADAR_POINTS:
+            raise ConfigError(f"radar.num_points x radar.sweeps_per_frame must be at most {MAX_RADAR_POINTS} "
+                              f"(an A121 frame), got {self.num_points} x {self.sweeps_per_frame}")
+        near, far = self.distances_m()[[0, -1]]
+        alias_m = SPEED_OF_LIGHT_M_S / (2.0 * self.prf_hz)
+        if not (-alias_m < near and far < alias_m):
+            raise ConfigError(f"radar: the sweep from {near:.3f} m to {far:.3f} m must lie within "
+                              f"{alias_m:.1f} m, where ranges alias at prf_hz {self.prf_hz:g}")
         if self.profile not in PROFILE_FWHM_POINTS:
             raise ConfigError(f"radar.profile must be 1..5, got {self.profile}")
         if not (1 <= self.hwaas <= 511 and 0 <= self.receiver_gain <= 23):  # the A121's ranges
@@ -571,6 +593,15 @@ def _integers(obj: Any, *names: str) -> None:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
             raise ConfigError(f"{section}.{name} must be an integer, got {value!r}")
+
+
+def _finite(obj: Any) -> None:
+    """Every float field of the section is a finite number."""
+    section = type(obj).__name__.removesuffix("Config").lower()
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"{section}.{f.name} must be a finite number, got {v!r}")
 
 
 def _positive(obj: Any, *names: str) -> None:

@@ -9,17 +9,21 @@ counts. So a wall behind a pane is not expected, nor the back of a room the came
 Metrics (:func:`map_metrics`), over the observable cells:
 
 * glass recall: share of ground-truth glass cells the map marks occupied within one cell;
-* opaque recall: the same for opaque obstacle cells (walls, furniture, window sills);
+* opaque recall: the same for opaque obstacle cells (walls, furniture, window sills, frame posts:
+  the ground truth's glass cells are those whose only obstacle in the height band is a pane,
+  ``sim.ground_truth``);
 * false obstacles: occupied cells farther than one cell from every ground-truth obstacle, over the
-  observable cells that are free in the ground truth;
+  observable cells farther than one cell from every ground-truth obstacle;
 * IoU of occupied cells, with the same one-cell tolerance: TP / (TP + FN + FP), TP the truth
   obstacle cells with a map obstacle within one cell, FN the others, FP the map obstacles with no
   truth obstacle within one cell;
 * unknown: share of the observable cells the map leaves unknown.
 
 Methods (:data:`METHODS`), all fed the same rendered frames: ``depth_only`` (glassnav's grid with
-glass handling off, what nav2's obstacle layer does), ``octomap`` (pyoctomap's insertPointCloud of the
-same depth pixels at the same resolution, projected to 2D over the same height band), ``prior``
+glass handling off, what nav2's obstacle layer does), ``octomap`` (pyoctomap's insertPointCloud of
+every valid depth pixel, where glassnav's scan reads one in ``depth_stride`` along each axis, at the
+same resolution and obstacle range, classified by the same thresholds and projected to 2D over the
+same height band; :func:`run_octomap`), ``prior``
 (the radar prior as the glass mask), ``prior_tracker``, ``model`` (the shipped segmenter) and
 ``model_tracker``.
 """
@@ -156,8 +160,13 @@ def run_glassnav(frames: list, config: GlassnavConfig, segmenter=None) -> tuple[
 
 
 def run_octomap(frames: list, config: GlassnavConfig) -> tuple[GridMap, dict]:
-    """OctoMap from the same depth pixels, projected to 2D over the grid's height band: a cell is
-    occupied when an occupied voxel lies in it within the band, free when only free ones do."""
+    """OctoMap from every valid depth pixel, projected to 2D over the grid's height band.
+
+    Rays are cut at the grid's ``obstacle_max_range_m`` (OctoMap has one range for marking and
+    clearing; glassnav marks obstacles to that range). Each voxel is classified with the grid's own
+    thresholds (nav2's 0.65 occupied / 0.196 free), not OctoMap's 0.5, so both maps leave a cell
+    with undecided evidence unknown: a column is occupied when a voxel in the band is, free when
+    every voxel in the band is free, unknown otherwise (``project_voxels``)."""
     try:
         import pyoctomap
     except ImportError:
@@ -170,31 +179,53 @@ def run_octomap(frames: list, config: GlassnavConfig) -> tuple[GridMap, dict]:
     for f in frames:
         cloud, origin = depth_cloud_world(f.depth, config, f.world_from_base)
         t0 = time.perf_counter()
-        tree.insertPointCloud(cloud, origin, max_range=g.raytrace_max_range_m)
+        tree.insertPointCloud(cloud, origin, max_range=g.obstacle_max_range_m)
         times.append((time.perf_counter() - t0) * 1e3)
-    occupied, free = tree.extractPointCloud()
-    # pyoctomap's extractPointCloud reports each leaf at its centre plus half a voxel (its upper corner;
-    # keyToCoord gives the centre): shift back so the height band is applied to voxel centres.
-    half = 0.5 * tree.getResolution()
-    return project_voxels(occupied - half, free - half, g), {"total": float(np.median(times))}
+    centres, log_odds = octomap_voxels(tree)
+    return project_voxels(centres, log_odds, g), {"total": float(np.median(times))}
 
 
-def project_voxels(occupied_xyz: np.ndarray, free_xyz: np.ndarray, grid: GridConfig) -> GridMap:
-    """Voxel centres (world frame, m) -> a 2D GridMap over ``grid``'s height band."""
+def octomap_voxels(tree) -> tuple[np.ndarray, np.ndarray]:
+    """Every voxel of a pyoctomap tree at its resolution: centres (N, 3) m and log-odds (N,).
+
+    A leaf the tree pruned (eight equal children merged) covers 2^k voxels a side; it is expanded
+    to their centres, each with the leaf's log-odds."""
+    res = tree.getResolution()
+    leaves = [(*leaf.getCoordinate(), leaf.getSize(), leaf.current_node.getLogOdds()) for leaf in tree.begin_leafs()]
+    if not leaves:
+        return np.zeros((0, 3)), np.zeros(0)
+    table = np.array(leaves, np.float64)
+    centres, log_odds = [], []
+    sides = np.rint(table[:, 3] / res).astype(np.int64)
+    for side in np.unique(sides):
+        rows = table[sides == side]
+        offsets = (np.arange(side) + 0.5) * res - side * res / 2
+        grid = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1).reshape(-1, 3)
+        centres.append((rows[:, None, :3] + grid[None]).reshape(-1, 3))
+        log_odds.append(np.repeat(rows[:, 4], len(grid)))
+    return np.concatenate(centres), np.concatenate(log_odds)
+
+
+def project_voxels(centres_xyz: np.ndarray, log_odds: np.ndarray, grid: GridConfig) -> GridMap:
+    """Voxel centres (world frame, m) and their log-odds -> a 2D GridMap over ``grid``'s height band.
+
+    A cell takes the highest log-odds of its voxels in the band, so it is occupied when one of them
+    is (by the grid's thresholds), free when all are free, and otherwise observed but unknown."""
     res = grid.resolution_m
-    band = [np.asarray(p, float).reshape(-1, 3) for p in (occupied_xyz, free_xyz)]
-    band = [p[(p[:, 2] >= grid.min_height_m) & (p[:, 2] <= grid.max_height_m)] for p in band]
-    allp = np.concatenate(band + [np.zeros((1, 3))])
+    pts = np.asarray(centres_xyz, float).reshape(-1, 3)
+    lo_odds = np.asarray(log_odds, np.float32).reshape(-1)
+    keep = (pts[:, 2] >= grid.min_height_m) & (pts[:, 2] <= grid.max_height_m)
+    pts, lo_odds = pts[keep], lo_odds[keep]
+    allp = np.concatenate([pts, np.zeros((1, 3))])
     lo = np.floor(allp[:, :2].min(axis=0) / res).astype(int) - 1
     hi = np.floor(allp[:, :2].max(axis=0) / res).astype(int) + 2
     shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
-    log_odds = np.zeros(shape, np.float32)
-    observed = np.zeros(shape, bool)
-    for pts, value in ((band[1], grid.clamp_min), (band[0], grid.clamp_max)):  # occupied wins
-        cells = np.floor(pts[:, :2] / res).astype(int) - lo
-        log_odds[cells[:, 1], cells[:, 0]] = value
-        observed[cells[:, 1], cells[:, 0]] = True
-    return GridMap(log_odds=log_odds, glass=np.zeros(shape, np.float32), observed=observed,
+    cells = np.floor(pts[:, :2] / res).astype(int) - lo
+    cell_log_odds = np.full(shape, -np.inf, np.float32)
+    np.maximum.at(cell_log_odds, (cells[:, 1], cells[:, 0]), lo_odds)
+    observed = np.isfinite(cell_log_odds)
+    return GridMap(log_odds=np.where(observed, cell_log_odds, 0.0).astype(np.float32),
+                   glass=np.zeros(shape, np.float32), observed=observed,
                    origin_xy_m=(float(lo[0] * res), float(lo[1] * res)), resolution_m=res,
                    occupied_logodds=grid.occupied_logodds, free_logodds=grid.free_logodds,
                    glass_threshold=grid.glass_threshold)

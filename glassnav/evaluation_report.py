@@ -50,8 +50,9 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
             "scenes": None if scenes is None else list(scenes)}
 
 
-def _on_truth(grid: GridMap, truth: GridMap) -> np.ndarray:
-    """``grid``'s occupancy (-1/0/100) sampled at ``truth``'s cell centres (unknown outside)."""
+def _on_truth(grid: GridMap, truth: GridMap) -> tuple[np.ndarray, np.ndarray]:
+    """``grid``'s occupancy (-1/0/100) and glass mask sampled at ``truth``'s cell centres (unknown
+    and no glass outside it)."""
     rc, inside = lookup(truth, np.ones(truth.shape, bool), grid)
     out = np.full(len(rc), -1, np.int8)
     occ = grid.occupancy()
@@ -81,7 +82,8 @@ def map_figure(scene_rows: list[dict], path: Path, lighting: str) -> Path:
         for r in scene_rows:
             if r["method"] == method and r["lighting"] in ("any", lighting):
                 occ, glass = _on_truth(r["map"], truth)
-                panels.append((f"{LABELS[method]}\nglass {r['glass_recall']:.0%}", _rgb(occ, glass)))
+                recall = "-" if math.isnan(r["glass_recall"]) else f"{r['glass_recall']:.0%}"
+                panels.append((f"{LABELS[method]}\nglass {recall}", _rgb(occ, glass)))
                 break
     fig, axes = plt.subplots(1, len(panels), figsize=(3.0 * len(panels), 3.4), squeeze=False)
     for ax, (title, img) in zip(axes[0], panels):
@@ -114,7 +116,7 @@ def stage_figure(rows: list[dict], path: Path) -> Path:
         widths = np.array([med[m][k] for m in methods])
         ax.barh([LABELS[m] for m in methods], widths, left=left, label=stage)
         left += widths
-    ax.set_xlabel("ms per frame (median over scenes)")
+    ax.set_xlabel("ms per frame (median over scenes and lightings)")
     ax.legend(fontsize=7, ncol=4, loc="lower right")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -134,7 +136,7 @@ def maps_markdown(result: dict, command: str, machine: str, figure_link_prefix: 
              ("Every built-in scene" if result.get("scenes") is None else "Each of the scenes "
               + ", ".join(f"`{n}`" for n in result["scenes"]))
              + f", rendered at {result['size']} along its trajectory"
-             + (f" (its first {result['max_frames']} frames)" if result.get("max_frames") else "")
+             + (f" ({result['max_frames']} frames spread along it)" if result.get("max_frames") else "")
              + "; the depth-only grid, "
              "OctoMap, the radar prior, the prior with the tracker, the segmenter "
              f"({result['weights'] or 'no shipped weights'}) and the segmenter with the tracker, all on the "
@@ -150,7 +152,8 @@ def maps_markdown(result: dict, command: str, machine: str, figure_link_prefix: 
                      f"{_pct(r['unknown'])} |")
     figs = result.get("figures", {})
     if figs:
-        lines += ["", "Maps (ground truth, then each method; the scene's own lighting):", ""]
+        lines += ["", "Maps (ground truth, then " + ", ".join(LABELS[m] for m in FIGURE_METHODS)
+                  + "; the scene's own lighting):", ""]
         for name, path in figs.items():
             if name != "stages":
                 lines.append(f"![{name}]({figure_link_prefix}{Path(path).name})")
@@ -177,11 +180,17 @@ def _summary(rows: list[dict]) -> list[str]:
     best = means.get("model_tracker")
     base = means.get("depth_only")
     if best and base:
-        ok_glass = best["glass_recall"] >= 0.95
-        ok_opaque = best["opaque_recall"] >= base["opaque_recall"] - 0.01
-        ok_false = best["false_obstacles"] - base["false_obstacles"] <= 0.02
+        ok_glass = _verdict(best["glass_recall"], best["glass_recall"] >= 0.95)
+        ok_opaque = _verdict(best["opaque_recall"] + base["opaque_recall"],
+                             best["opaque_recall"] >= base["opaque_recall"] - 0.01)
+        ok_false = _verdict(best["false_obstacles"] + base["false_obstacles"],
+                            best["false_obstacles"] - base["false_obstacles"] <= 0.02)
         lines += ["", "Goals for the segmenter + tracker (means above): glass recall 95 % or more "
-                  f"({'met' if ok_glass else 'NOT met'}), opaque recall within 1 point of the depth-only grid "
-                  f"({'met' if ok_opaque else 'NOT met'}), at most 2 points more false obstacles than the "
-                  f"depth-only grid ({'met' if ok_false else 'NOT met'})."]
+                  f"({ok_glass}), opaque recall within 1 point of the depth-only grid ({ok_opaque}), at most 2 "
+                  f"points more false obstacles than the depth-only grid ({ok_false})."]
     return lines
+
+
+def _verdict(value: float, met: bool) -> str:
+    """'met' / 'NOT met', or 'n/a' where the figures are NaN (nothing to count, e.g. no glass)."""
+    return "n/a" if math.isnan(value) else "met" if met else "NOT met"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from glassnav.gridmap import GridMap
@@ -18,32 +20,33 @@ def lookup(truth: GridMap, mask: np.ndarray, grid: GridMap) -> tuple[np.ndarray,
 def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tuple[float, float, int]:
     """Share of ground-truth glass cells that ``grid`` holds occupied within ``tolerance_cells``.
 
-    Returns (over all glass cells, over those ``grid`` observed, number of glass cells). A pane on a
-    cell boundary may be marked on either side, hence the tolerance.
+    Returns (over all glass cells, over those ``grid`` observed, number of glass cells); the shares
+    are NaN where there is nothing to count (no glass, or none observed). A pane on a cell boundary
+    may be marked on either side, hence the tolerance.
     """
     rc, inside = lookup(truth, truth.glass_mask(), grid)
     held = np.zeros(len(rc), bool)
     seen = np.zeros(len(rc), bool)
     held[inside] = grid.occupied_near(rc[inside, 0], rc[inside, 1], tolerance_cells)
     seen[inside] = grid.observed[rc[inside, 0], rc[inside, 1]]
-    return (float(held.mean()) if len(held) else 0.0, float(held[seen].mean()) if seen.any() else 0.0, len(rc))
+    return (float(held.mean()) if len(held) else math.nan, float(held[seen].mean()) if seen.any() else math.nan, len(rc))
 
 
 def glass_free_share(truth: GridMap, grid: GridMap, tolerance_cells: int = 0) -> float:
     """Share of ground-truth glass cells that ``grid`` calls free with no occupied cell within
     ``tolerance_cells``: what a planner would drive through. With a tolerance, a pane held in the
-    cell beside a cell boundary it lies on (its other side is free space) is no gap."""
+    cell beside a cell boundary it lies on (its other side is free space) is no gap. NaN without glass."""
     rc, inside = lookup(truth, truth.glass_mask(), grid)
     free = np.zeros(len(rc), bool)
     free[inside] = grid.occupancy()[rc[inside, 0], rc[inside, 1]] == 0
     if tolerance_cells:
         free[inside] &= ~grid.occupied_near(rc[inside, 0], rc[inside, 1], tolerance_cells)
-    return float(free.mean()) if len(free) else 0.0
+    return float(free.mean()) if len(free) else math.nan
 
 
 def false_obstacle_share(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> float:
     """Occupied cells of ``grid`` farther than ``tolerance_cells`` from every ground-truth obstacle,
-    over the cells ``grid`` observed that are free in the ground truth."""
+    over the cells ``grid`` observed that are free in the ground truth and as far from every obstacle."""
     import cv2
 
     rows, cols = np.nonzero(grid.observed)

@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig
+from glassnav.config import MAX_IMAGE_SIDE, MAX_RADAR_POINTS, CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
 from glassnav.inputs import _check_size, check_rgb, check_stamp, is_uint16
@@ -45,10 +45,8 @@ MAX_JSON_BYTES = 1 << 20
 # Limits on what is read from disk, checked before anything is decoded: a PNG's header must say at
 # most MAX_IMAGE_SIDE pixels a side (a small file can inflate to gigabytes), a .npy's header at most
 # MAX_NPY_BYTES of data. An A121 frame holds at most 65535 values (1 MiB as complex128).
-MAX_IMAGE_SIDE = 8192
 MAX_PNG_BYTES = 1 << 28
 MAX_NPY_BYTES = 1 << 24
-MAX_RADAR_POINTS = 65535
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 

@@ -281,7 +281,7 @@ BAD_SESSIONS = {
     "json-camera-100000-wide": (lambda r, t: _edit_json(r, lambda d: d["camera"].update(width=100_000)),
                                 ["field 'camera'", "at most 8192 x 8192", "100000 x 48"]),
     "json-radar-10-million-points": (lambda r, t: _edit_json(r, lambda d: d["radar"].update(num_points=10**7)),
-                                     ["field 'radar.num_points'", "at most 65535"]),
+                                     ["field 'radar", "num_points", "at most 65535"]),
     "json-extrinsic-not-numbers": (lambda r, t: _edit_header(r, base_from_camera=[["a"] * 4] * 4),
                                    ["field 'base_from_camera'", "4x4 matrix of numbers"]),
 }

@@ -105,26 +105,45 @@ def test_visibility_stops_at_the_first_obstacle():
 
 
 def test_project_voxels_band_and_occupied_wins():
-    occ = np.array([[0.05, 0.05, 0.025], [0.05, 0.05, 0.9], [0.35, 0.05, 2.5]])  # floor, in band, above
-    free = np.array([[0.05, 0.05, 0.5], [0.15, 0.05, 0.5]])
-    m = project_voxels(occ, free, GridConfig(resolution_m=0.1))
-    c_both = m.cell_of(np.array([[0.05, 0.05]]))[0]
-    c_free = m.cell_of(np.array([[0.15, 0.05]]))[0]
-    c_above = m.cell_of(np.array([[0.35, 0.05]]))[0]
+    g = GridConfig(resolution_m=0.1)
+    centres = np.array([[0.05, 0.05, 0.025], [0.05, 0.05, 0.9], [0.35, 0.05, 2.5],  # floor, in band, above
+                        [0.05, 0.05, 0.5], [0.15, 0.05, 0.5], [0.25, 0.05, 0.5], [0.25, 0.05, 1.0]])
+    log_odds = np.array([g.clamp_max, g.clamp_max, g.clamp_max, g.clamp_min, g.clamp_min, g.clamp_min,
+                         0.5 * (g.occupied_logodds + g.free_logodds)])  # the last voxel: undecided
+    m = project_voxels(centres, log_odds, g)
+    cell = {name: m.cell_of(np.array([xy]))[0] for name, xy in
+            (("both", (0.05, 0.05)), ("free", (0.15, 0.05)), ("undecided", (0.25, 0.05)), ("above", (0.35, 0.05)))}
     occupancy = m.occupancy()
-    assert occupancy[c_both[0], c_both[1]] == 100 and occupancy[c_free[0], c_free[1]] == 0
-    inside = 0 <= c_above[0] < occupancy.shape[0] and 0 <= c_above[1] < occupancy.shape[1]
-    assert not inside or occupancy[c_above[0], c_above[1]] == -1  # above the band: no obstacle for the robot
+    assert occupancy[tuple(cell["both"])] == 100 and occupancy[tuple(cell["free"])] == 0
+    # One voxel in the column neither occupied nor free by the grid's thresholds: unknown, as glassnav's
+    # own grid leaves such a cell (OctoMap's 0.5 threshold would have called it one or the other).
+    assert occupancy[tuple(cell["undecided"])] == -1 and m.observed[tuple(cell["undecided"])]
+    r, c = cell["above"]
+    inside = 0 <= r < occupancy.shape[0] and 0 <= c < occupancy.shape[1]
+    assert not inside or occupancy[r, c] == -1  # above the band: no obstacle for the robot
 
 
-def test_octomap_voxel_centres_are_shifted_back():
+def test_octomap_voxels_are_voxel_centres_pruned_leaves_included():
     pyoctomap = pytest.importorskip("pyoctomap")
+    from glassnav.evaluation import octomap_voxels
+
     tree = pyoctomap.OcTree(0.05)
-    tree.insertPointCloud(np.array([[1.01, 0.01, 0.01]]), np.array([0.0, 0.0, 0.02]), max_range=5.0)
-    occupied, _ = tree.extractPointCloud()
-    centre = np.asarray(occupied)[0] - 0.025
-    key_centre = np.asarray(tree.keyToCoord(tree.coordToKey(np.array([1.01, 0.01, 0.01]))))
-    assert np.allclose(centre, key_centre, atol=1e-6)  # what run_octomap relies on
+    # A wall of points 2 m off: the rays clear a wide free volume, which the tree prunes into big leaves.
+    ys, zs = np.meshgrid(np.arange(-0.5, 0.5, 0.01), np.arange(0.0, 1.0, 0.01))
+    wall = np.column_stack([np.full(ys.size, 2.01), ys.ravel(), zs.ravel()])
+    tree.insertPointCloud(wall, np.array([0.01, 0.01, 0.51]), max_range=5.0)
+    sizes = {round(leaf.getSize(), 3) for leaf in tree.begin_leafs()}
+    assert max(sizes) > 0.05  # pruned leaves present
+    centres, log_odds = octomap_voxels(tree)
+    # Every voxel sits at a voxel centre (k + 1/2) * res, and the tree's own key lookup agrees.
+    frac = centres / 0.05 - 0.5
+    assert np.allclose(frac, np.round(frac), atol=1e-4)
+    for i in np.linspace(0, len(centres) - 1, 50).astype(int):
+        key_centre = np.asarray(tree.keyToCoord(tree.coordToKey(centres[i])))
+        assert np.allclose(centres[i], key_centre, atol=1e-4)
+        assert log_odds[i] == pytest.approx(tree.search(centres[i]).getLogOdds(), abs=1e-6)
+    assert len(np.unique(np.floor(centres / 0.05).astype(int), axis=0)) == len(centres)  # no voxel twice
+    assert (log_odds > 0).sum() >= 20 * 20 - 40  # the wall's 1 m x 1 m of 5 cm voxels, occupied
 
 
 def test_evaluate_map_reads_a_replay_result(tmp_path):
@@ -242,5 +261,27 @@ def test_map_benchmark_takes_a_generated_scene_by_name():
     from glassnav.evaluation_report import maps_markdown
 
     text = maps_markdown(result, "glassnav bench --only maps --scenes generated_3", "test machine")
-    assert "Each of the scenes `generated_3`, rendered at 160x120 along its trajectory (its first 4 frames)" in text
+    assert "Each of the scenes `generated_3`, rendered at 160x120 along its trajectory (4 frames spread along it)" in text
     assert "Every built-in scene" not in text
+
+
+def test_goals_on_scenes_without_glass_are_not_applicable():
+    import warnings
+
+    from glassnav.evaluation_report import _summary
+    from glassnav.metrics import glass_recall, glass_free_share
+
+    row = {"scene": "s", "lighting": "any", "glass_recall": float("nan"), "opaque_recall": 0.9,
+           "false_obstacles": 0.01, "iou": 0.8, "unknown": 0.1}
+    rows = [dict(row, method="depth_only"), dict(row, method="model_tracker", lighting="daylight")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the mean of no glass recall
+        text = "\n".join(_summary(rows))
+    assert "glass recall 95 % or more (n/a)" in text and "depth-only grid (met)" in text
+    from glassnav.sim.ground_truth import ground_truth_map
+    from glassnav.sim.scene import parse_scene
+
+    no_glass = ground_truth_map(parse_scene({"format": "glassnav-scene", "version": 1, "name": "w",
+                                             "walls": [{"from": [0, 0], "to": [2, 0]}]}))
+    held, seen, cells = glass_recall(no_glass, no_glass)
+    assert cells == 0 and math.isnan(held) and math.isnan(seen) and math.isnan(glass_free_share(no_glass, no_glass))

@@ -43,6 +43,22 @@ def test_round_trip_through_json(tmp_path):
     ({"trajectory": {"waypoints": [[0, 0, 0], [5, 0, 0]], "speed_m_s": 1e-9}}, "expected at most 1000000"),
     ({"version": 2}, "version"),
     ({"walls": [{"from": [0, 0], "to": [1, 0], "height": 4.0}]}, "ceiling_m"),
+    # An in-place half turn takes 4 s at 45 deg/s: 4e6 frames at 1 MHz although the robot never moves.
+    ({"trajectory": {"waypoints": [[0, 0, 0], [0, 0, 180]], "rate_hz": 1e6}}, "4e+06 frames"),
+    # The name names the dataset's files: no folders, no escaping the split folder.
+    ({"name": "../../escaped"}, "name: '../../escaped'"),
+    ({"name": "sub/dir"}, "name: 'sub/dir'"),
+    ({"name": ".hidden"}, "name: '.hidden'"),
+    ({"name": ""}, "name: ''"),
+    # Sensor sections hold what a real sensor can do, in finite numbers.
+    ({"radar": {"beamwidth_deg": 400.0}}, "radar.beamwidth_deg must be below 180"),
+    ({"radar": {"base_step_length_m": float("inf")}}, "radar.base_step_length_m must be a finite number"),
+    ({"radar": {"num_points": 4_000_000_000}}, "must be at most 65535"),
+    ({"radar": {"step_length": 100000}}, "where ranges alias"),
+    ({"radar": {"start_point": -100000}}, "where ranges alias"),
+    ({"camera": {"cx": float("nan")}}, "camera.cx must be a finite number"),
+    ({"camera": {"fx": float("inf")}}, "camera.fx must be a finite number"),
+    ({"camera": {"width": 1_000_000, "height": 1_000_000}}, "must be at most 8192"),
 ])
 def test_bad_scene_names_the_field(fields, needle):
     with pytest.raises(SceneError) as info:
@@ -66,6 +82,19 @@ def test_trajectory_runs_at_the_given_speed_and_rate():
     assert turn[-1, 2] == pytest.approx(math.pi / 2)
 
 
+def test_names_of_every_shipped_scene_pass():
+    for name in builtin_names():
+        assert _scene(name=name).name == name
+    assert _scene(name="generated_200145").name == "generated_200145"
+    assert _scene(name="my-office.v2").name == "my-office.v2"
+
+
+def test_trajectory_durations_count_turns_in_place():
+    t = Trajectory(((0.0, 0.0, 0.0), (0.0, 0.0, 180.0), (1.0, 0.0, 180.0)), speed_m_s=0.5, rate_hz=10.0)
+    assert t.segment_durations_s() == pytest.approx([4.0, 2.0])
+    assert len(sample(t)) == 61  # 6 s at 10 Hz, both ends
+
+
 def test_yaw_turns_the_short_way_round():
     poses = sample(Trajectory(((0.0, 0.0, 170.0), (0.0, 0.0, -170.0)), 0.5, 10.0))
     assert np.degrees(np.abs(poses[:, 2])).min() >= 170.0 - 1e-6
@@ -79,12 +108,17 @@ def test_ground_truth_rasterises_every_wall_and_pane():
     res = 0.05
     gt = ground_truth_map(scene, GridConfig(resolution_m=res))
     occupied, glass = gt.occupied_mask(), gt.glass_mask()
-    for seg, layer in ((((0, 0), (4, 0)), occupied), (((0, 0), (3, 3)), occupied), (((1, 2), (1, 3.5)), glass),
-                       (((2, 2), (3, 2)), glass)):
+    for seg, layer in ((((0, 0), (4, 0)), occupied), (((0, 0), (3, 3)), occupied), (((1, 2), (1, 3.5)), occupied),
+                       (((1, 2.06), (1, 3.44)), glass), (((2, 2), (3, 2)), occupied)):
         s = np.linspace(0, 1, 400)[:, None]
         pts = np.array(seg[0]) + s * (np.array(seg[1]) - np.array(seg[0]))
         rc = gt.cell_of(pts)
         assert layer[rc[:, 0], rc[:, 1]].all()  # every cell the segment crosses
+    # The door's 5 cm frame posts and the window over its 0.8 m sill are opaque obstacles, not glass:
+    # depth sees them in the height band.
+    ends = gt.cell_of(np.array([[1.0, 2.01], [1.0, 3.49]]))
+    window = gt.cell_of(np.array([[2.0, 2.0], [2.5, 2.0], [3.0, 2.0]]))
+    assert not glass[ends[:, 0], ends[:, 1]].any() and not glass[window[:, 0], window[:, 1]].any()
     # The box's footprint is filled; a cell in the open is free.
     rc = gt.cell_of(np.array([[3.0, 1.0], [3.2, 1.1], [2.0, 1.0]]))
     assert occupied[rc[0, 0], rc[0, 1]] and occupied[rc[1, 0], rc[1, 1]]
@@ -102,7 +136,8 @@ def test_a_rotated_glass_room_is_sealed_in_the_ground_truth(yaw_deg):
     corners = [(3 + 1.5 * (c * x - s_ * y), 3 + 1.5 * (s_ * x + c * y)) for x, y in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
     panes = [{"from": list(a), "to": list(b), "kind": "wall"} for a, b in zip(corners, corners[1:] + corners[:1])]
     gt = ground_truth_map(_scene(glass=panes), GridConfig(resolution_m=0.05))
-    wall = gt.glass_mask()
+    wall = gt.occupied_mask()
+    assert gt.glass_mask().sum() > 0.8 * wall.sum()  # glass but for the frames' corner posts
     seen = np.zeros_like(wall)
     (r0, c0), = gt.cell_of(np.array([[3.0, 3.0]]))
     todo = [(r0, c0)]

@@ -5,14 +5,17 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from glassnav.cli import main
+from glassnav.config import GlassnavConfig, RadarConfig
 from glassnav.exports import load_map, read_nav2_map
 from glassnav.session import Session
 from glassnav.sim.dataset import simulate_dataset
 from glassnav.sim.library import generate
 from glassnav.sim.scene import Trajectory, load_scene
-from glassnav.sim.simulate import simulate_session
+from glassnav.sim import radar as sim_radar
+from glassnav.sim.simulate import Rig, simulate_session
 from tests.conftest import pane_scene
 
 
@@ -67,6 +70,34 @@ def test_dataset_in_the_reference_layout(tmp_path):
     mask = cv2.imread(str(root / rec["split"] / "radar_mask" / rec["file"]), -1)
     assert mask.dtype == np.uint8 and set(np.unique(mask)) <= {0, 255}
     assert cv2.imread(str(root / rec["split"] / "depth" / rec["file"]), -1).dtype == np.uint16
+
+
+def test_thinned_session_keeps_the_trajectory_times(tmp_path):
+    """max_frames spreads the frames over the trajectory; their stamps stay the trajectory's, so
+    the speed read from them is the scene's."""
+    scene = dataclasses.replace(pane_scene(), trajectory=Trajectory(((0.5, -1.0, 0.0), (0.5, 1.0, 0.0)), 0.5, 10.0))
+    session = Session.open(simulate_session(scene, tmp_path / "s", size=(96, 72), max_frames=3))
+    stamps_s = np.array([session[i].stamp_ns for i in range(len(session))]) * 1e-9
+    ys = np.array([session[i].world_from_base[1, 3] for i in range(len(session))])
+    assert stamps_s == pytest.approx([0.0, 2.0, 4.0])  # 41 poses over 4 s; kept 0, 20 and 40
+    assert np.diff(ys) / np.diff(stamps_s) == pytest.approx([0.5, 0.5])
+
+
+def test_dataset_renders_with_the_given_config(tmp_path, monkeypatch):
+    """A scene without its own radar is rendered with the config's radar, and the manifest says so;
+    a scene's own radar wins."""
+    config = GlassnavConfig()
+    config.radar.hwaas, config.radar.receiver_gain = 8, 20
+    used = []
+    real = sim_radar.radar_frame
+    monkeypatch.setattr(sim_radar, "radar_frame", lambda g, pose, radar, rng: used.append(radar) or real(g, pose, radar, rng))
+    root = simulate_dataset(tmp_path / "d", [_short(generate(0), 2)], frames_per_scene=1, lightings=("daylight",),
+                            size=(96, 72), config=config)
+    assert json.loads((root / "manifest.json").read_text())["config"]["radar"]["hwaas"] == 8
+    assert used and all((r.hwaas, r.receiver_gain) == (8, 20) for r in used)
+    own = dataclasses.replace(generate(1), radar=RadarConfig(hwaas=32))
+    assert Rig.for_scene(own, defaults=config).radar.hwaas == 32
+    assert Rig.for_scene(generate(1)).radar == RadarConfig()
 
 
 def test_dataset_with_workers_is_the_same_dataset(tmp_path):

@@ -134,7 +134,7 @@ def _render_scene(job) -> tuple[list[dict], dict | None]:
     records, camera = [], None
     for lighting in lightings:
         lit = scene.with_lighting(lighting)
-        rig = Rig.for_scene(lit, size)
+        rig = Rig.for_scene(lit, size, defaults=config)  # the scene's own sensors, else the config's
         camera = dataclasses.asdict(rig.camera)
         for i, world_from_base in enumerate(frame_poses(lit, geometry, rig, views, frames_per_scene)):
             frame, iq = render_frame(geometry, lit, rig, world_from_base, i)

@@ -43,7 +43,10 @@ def _crossed_cells(a, b, res: float, origin: np.ndarray) -> np.ndarray:
 
 def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: float = 1.0) -> GridMap:
     """A GridMap of the scene: obstacles occupied, glass (and mirrors) also in the glass layer, free
-    elsewhere inside the scene's bounds. Only what stands inside the grid's height band counts."""
+    elsewhere, the scene's bounds and ``margin_m`` around them. Only what stands inside the grid's
+    height band counts. A glass cell is one whose only obstacle in the band is a pane: a window over
+    a sill in the band, a raised pane whose bottom frame bar is in the band and the cells of a frame's
+    side posts are opaque obstacles (depth sees them), not glass."""
     grid = grid or GridConfig()
     res = grid.resolution_m
     x0, y0, x1, y1 = scene.bounds_xy()
@@ -63,10 +66,21 @@ def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: flo
             occupied[rc[:, 0], rc[:, 1]] = True
     for pane in scene.glass:
         rc = _crossed_cells(pane.start, pane.end, res, origin)
-        if overlaps(pane.bottom_m, pane.top_m):
+        sill = pane.kind == "window" and pane.bottom_m > 0 and overlaps(0.0, pane.bottom_m)
+        bottom_bar = pane.frame_m > 0 and pane.bottom_m > 0 and overlaps(pane.bottom_m, pane.bottom_m + pane.frame_m)
+        if overlaps(pane.bottom_m, pane.top_m) or sill:
+            occupied[rc[:, 0], rc[:, 1]] = True
+        # Glass cells are those whose obstacle in the band is the pane alone: where a window's sill
+        # or a raised pane's bottom bar stands in the band, depth sees an opaque obstacle in the cell,
+        # and so in the cells of a frame's side posts.
+        if overlaps(pane.bottom_m, pane.top_m) and not (sill or bottom_bar):
             glass[rc[:, 0], rc[:, 1]] = True
-        if overlaps(pane.bottom_m, pane.top_m) or (pane.kind == "window" and pane.bottom_m >= band[0]):
-            occupied[rc[:, 0], rc[:, 1]] = True  # a window's sill is opaque wall in the band
+            if pane.frame_m > 0:
+                along = (np.asarray(pane.end, float) - pane.start) / math.dist(pane.start, pane.end)
+                post = along * (pane.frame_m - 1e-6)  # a post ending on a cell boundary stays out of the next cell
+                for a, b in ((pane.start, pane.start + post), (pane.end - post, pane.end)):
+                    posts = _crossed_cells(a, b, res, origin)
+                    glass[posts[:, 0], posts[:, 1]] = False
     for box in scene.boxes:
         if overlaps(0.0, box.size[2]):
             c, s = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))

@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,10 @@ GLASS_KINDS = ("window", "door", "wall", "mirror")
 LIGHTING = ("daylight", "indoor", "dim", "dark", "glare")
 MAX_SCENE_BYTES = 4 << 20
 MAX_TRAJECTORY_FRAMES = 1_000_000  # a day at 10 Hz is 864 000; more is a unit mistake (speed in mm/s?)
+#: In-place turns and heading changes along a trajectory's segment run at most this fast.
+MAX_YAW_RATE_DEG_S = 45.0
+#: A scene's name names its dataset files: letters, digits, "_", "-" and ".", not starting with ".".
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
 
 class SceneError(GlassnavError, ValueError):
@@ -65,6 +70,14 @@ class Trajectory:
     waypoints: tuple[tuple[float, float, float], ...]  # x m, y m, yaw degrees
     speed_m_s: float = 0.5
     rate_hz: float = 10.0
+
+    def segment_durations_s(self) -> np.ndarray:
+        """(len(waypoints) - 1,) seconds per segment: its length at ``speed_m_s`` or its heading
+        change at MAX_YAW_RATE_DEG_S, whichever takes longer."""
+        w = np.asarray(self.waypoints, dtype=np.float64)
+        dyaw = (np.diff(np.radians(w[:, 2])) + math.pi) % (2 * math.pi) - math.pi
+        length = np.linalg.norm(np.diff(w[:, :2], axis=0), axis=1)
+        return np.maximum(length / self.speed_m_s, np.abs(dyaw) / math.radians(MAX_YAW_RATE_DEG_S))
 
 
 @dataclass(frozen=True)
@@ -172,7 +185,11 @@ def parse_scene(data: Any) -> Scene:
     seed = p.integer("seed", 0)
     if seed < 0:
         raise SceneError(f"seed: expected an integer >= 0, got {seed}")
-    return Scene(name=p.string("name", "unnamed"), seed=seed, walls=walls, glass=glass, boxes=boxes,
+    name = p.string("name", "unnamed")
+    if not NAME_PATTERN.fullmatch(name):
+        raise SceneError(f"name: {name!r} names the scene's dataset files; expected 1 to 128 letters, digits, "
+                         "'_', '-' or '.', not starting with '.'")
+    return Scene(name=name, seed=seed, walls=walls, glass=glass, boxes=boxes,
                  lighting=lighting, trajectory=trajectory, camera=camera, radar=radar, ceiling_m=ceiling, **extrinsics)
 
 
@@ -211,13 +228,12 @@ def _trajectory(p: "_Parser") -> Trajectory:
     if len(raw) < 2:
         raise SceneError(f"{p.where}.waypoints: expected at least two [x, y, yaw_deg], got {len(raw)}")
     points = tuple(_Parser({"w": w}, f"{p.where}.waypoints[{i}]").vector("w", 3) for i, w in enumerate(raw))
-    speed, rate = p.number("speed_m_s", 0.5, positive=True), p.number("rate_hz", 10.0, positive=True)
-    xy = np.asarray(points)[:, :2]
-    frames = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) / speed * rate
+    trajectory = Trajectory(points, p.number("speed_m_s", 0.5, positive=True), p.number("rate_hz", 10.0, positive=True))
+    frames = float(trajectory.segment_durations_s().sum()) * trajectory.rate_hz  # turns in place take time too
     if frames > MAX_TRAJECTORY_FRAMES:
-        raise SceneError(f"{p.where}: speed_m_s {speed} and rate_hz {rate} give about {frames:.3g} frames along "
-                         f"its waypoints; expected at most {MAX_TRAJECTORY_FRAMES}")
-    return Trajectory(points, speed, rate)
+        raise SceneError(f"{p.where}: speed_m_s {trajectory.speed_m_s} and rate_hz {trajectory.rate_hz} give about "
+                         f"{frames:.3g} frames along its waypoints; expected at most {MAX_TRAJECTORY_FRAMES}")
+    return trajectory
 
 
 def _config(cls: type, data: dict, name: str):

@@ -40,8 +40,11 @@ class Rig:
     camera_from_radar: np.ndarray
 
     @classmethod
-    def for_scene(cls, scene: Scene, size: tuple[int, int] | None = None) -> "Rig":
-        defaults = GlassnavConfig()
+    def for_scene(cls, scene: Scene, size: tuple[int, int] | None = None,
+                  defaults: GlassnavConfig | None = None) -> "Rig":
+        """The scene's own camera, radar and mounting where it has them, else ``defaults``' (glassnav's
+        defaults when None); the camera scaled to ``size``."""
+        defaults = defaults or GlassnavConfig()
         camera = scene.camera or defaults.camera
         if size is not None and size != (camera.width, camera.height):
             camera = camera.scaled_to(*size)
@@ -52,12 +55,22 @@ class Rig:
 
 def poses(scene: Scene, max_frames: int | None = None) -> list[np.ndarray]:
     """world_from_base of every frame; ``max_frames`` keeps that many, evenly spread."""
+    xyyaw = sample(_trajectory(scene))
+    return [from_xy_yaw(*xyyaw[i]) for i in pose_indices(scene, max_frames)]
+
+
+def pose_indices(scene: Scene, max_frames: int | None = None) -> np.ndarray:
+    """Which of the trajectory's frames (at its rate_hz) :func:`poses` keeps."""
+    count = len(sample(_trajectory(scene)))
+    if max_frames is not None and count > max_frames:
+        return np.linspace(0, count - 1, max_frames).round().astype(int)
+    return np.arange(count)
+
+
+def _trajectory(scene: Scene):
     if scene.trajectory is None:
         raise GlassnavError(f"scene '{scene.name}' has no trajectory to drive")
-    xyyaw = sample(scene.trajectory)
-    if max_frames is not None and len(xyyaw) > max_frames:
-        xyyaw = xyyaw[np.linspace(0, len(xyyaw) - 1, max_frames).round().astype(int)]
-    return [from_xy_yaw(*p) for p in xyyaw]
+    return scene.trajectory
 
 
 def render_frame(geometry, scene: Scene, rig: Rig, world_from_base: np.ndarray, index: int, lighting=None):
@@ -78,13 +91,15 @@ def simulate_session(scene: Scene, out_dir: str | os.PathLike, size: tuple[int, 
     rig = Rig.for_scene(scene, size)
     geometry = build(scene)
     frames = poses(scene, max_frames)
+    # Stamped at the trajectory's own times: a session thinned by max_frames keeps the scene's speed.
     period_ns = int(round(1e9 / scene.trajectory.rate_hz))
+    stamps_ns = [int(k) * period_ns for k in pose_indices(scene, max_frames)]
     from tqdm import tqdm
 
     with SessionWriter(out, rig.camera, rig.radar, rig.base_from_camera, rig.camera_from_radar) as writer:
         for i, world_from_base in enumerate(tqdm(frames, unit="frame", disable=not progress, leave=False)):
             frame, iq = render_frame(geometry, scene, rig, world_from_base, i)
-            writer.add(frame.rgb, frame.depth, iq, world_from_base, stamp_ns=i * period_ns, gt_glass=frame.glass_mask)
+            writer.add(frame.rgb, frame.depth, iq, world_from_base, stamp_ns=stamps_ns[i], gt_glass=frame.glass_mask)
     write_ground_truth(scene, out / "gt")
     return out
 

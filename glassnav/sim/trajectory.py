@@ -6,24 +6,24 @@ import math
 
 import numpy as np
 
-from glassnav.sim.scene import Trajectory
+from glassnav.sim.scene import MAX_YAW_RATE_DEG_S, Trajectory
 
-#: In-place turns and heading changes along a segment run at most this fast.
-MAX_YAW_RATE_DEG_S = 45.0
+__all__ = ["MAX_YAW_RATE_DEG_S", "sample"]
 
 
 def sample(trajectory: Trajectory) -> np.ndarray:
-    """(N, 3) poses x m, y m, yaw rad at 1 / rate_hz intervals, from the first waypoint to the last.
+    """(N, 3) poses x m, y m, yaw rad at 1 / rate_hz intervals from the first waypoint, the last
+    one at the last whole interval: up to one interval short of the last waypoint, as a recording
+    that stops on its last frame.
 
     Each segment takes as long as its length at ``speed_m_s`` or its heading change at
-    MAX_YAW_RATE_DEG_S, whichever is longer; position and yaw are interpolated linearly in time
-    (yaw along the shorter way round).
+    MAX_YAW_RATE_DEG_S, whichever is longer (``Trajectory.segment_durations_s``); position and yaw
+    are interpolated linearly in time (yaw along the shorter way round).
     """
     w = np.asarray(trajectory.waypoints, dtype=np.float64)
     xy, yaw = w[:, :2], np.radians(w[:, 2])
     dyaw = (np.diff(yaw) + math.pi) % (2 * math.pi) - math.pi
-    length = np.linalg.norm(np.diff(xy, axis=0), axis=1)
-    duration = np.maximum(length / trajectory.speed_m_s, np.abs(dyaw) / math.radians(MAX_YAW_RATE_DEG_S))
+    duration = trajectory.segment_durations_s()
     ends = np.concatenate([[0.0], np.cumsum(duration)])
     times = np.arange(0.0, ends[-1] + 1e-9, 1.0 / trajectory.rate_hz)
     seg = np.clip(np.searchsorted(ends, times, side="right") - 1, 0, len(duration) - 1)
