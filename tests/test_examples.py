@@ -157,3 +157,19 @@ def test_against_transformers_matches_its_segformer():
     rows = _example("against_transformers").compare("b0", [(1, 3, 64, 96)])
     assert rows[0]["variant"] == "segformer_hf_b0"
     assert rows[0]["max_abs_diff"] <= 1e-5 * rows[0]["max_abs_logit"]
+
+
+def test_generator_limits_counts_what_it_says():
+    from glassnav.sim.scene import Box, Glass
+
+    limits = _example("generator_limits")
+    assert limits._crosses((0, 0), (2, 0), (1, -1), (1, 1)) and not limits._crosses((0, 0), (2, 0), (3, -1), (3, 1))
+    box = Box(center=(1.0, 0.0), size=(0.5, 0.5, 1.0), yaw_deg=45.0)
+    assert list(limits._inside_box(np.array([[1.0, 0.0], [1.3, 0.0], [0.0, 0.0]]), box)) == [True, True, False]
+    mirror = Glass((3.0, 0.0), (3.0, 2.0), 0.3, 1.9, "mirror")
+    assert limits._overlap_in_plane(mirror, Glass((3.0, 1.5), (3.0, 4.0), 0.9, 2.0, "window"))
+    assert not limits._overlap_in_plane(mirror, Glass((3.0, 2.5), (3.0, 4.0)))  # beside it
+    assert not limits._overlap_in_plane(mirror, Glass((3.1, 0.0), (3.1, 2.0)))  # another plane
+    counts = limits.count(range(3))
+    assert counts["scenes"] == 3 and counts["poses"] == sum(len(limits.sample(limits.generate(s).trajectory))
+                                                             for s in range(3))

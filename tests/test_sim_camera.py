@@ -256,3 +256,38 @@ def test_texture_coordinates_are_those_of_local_uv_m():
     baked = sim_camera._baked(geom)
     _, _, uv = sim_camera._surface_coords(np.take(baked.table, sid, axis=1), points.T.astype(np.float32))
     assert uv.T == pytest.approx(s.local_uv_m(sid, points), abs=2e-4)
+
+
+def _partition_scene(glass):
+    """A partition wall at x = 3 between two rooms, the trajectory (where the scene is seen from) in
+    the room at x < 3."""
+    return build(parse_scene({"format": "glassnav-scene", "version": 1,
+                              "walls": [wall((3, 3), (3, -3)), wall((-2, -3), (-2, 3), "brick"),
+                                        wall((8, -3), (8, 3), "brick")],
+                              "glass": [glass], "trajectory": {"waypoints": [[0, 0, 0], [1, 0, 0]]}}))
+
+
+def test_a_mirror_hung_on_a_wall_shows_the_wall_from_behind():
+    geom = _partition_scene({"from": [3.0, 1.0], "to": [3.0, -1.0], "bottom": 0.3, "top": 1.9, "kind": "mirror",
+                             "frame_m": 0.03})
+    front = render(geom, at=pose(x=0.5))
+    assert front.glass_mask.mean() > 0.1
+    back = render(geom, at=pose(x=5.0, yaw_deg=180))
+    assert not back.glass_mask.any()  # the bare back of the wall, 2 m away
+    d = depth_m(back)[projected(geom, MIRROR, pose(x=5.0, yaw_deg=180))]
+    assert np.median(d[d > 0]) == pytest.approx(2.0, abs=0.05)
+
+
+def test_a_window_drawn_over_a_wall_is_seen_through():
+    """A pane lying in a wall's plane is a window through it, on every cast: it renders as the same
+    pane in a gap of the wall does (before, rays cast again past it stopped on the wall, at the
+    pane's own depth)."""
+    pane = {"from": [3.0, 1.0], "to": [3.0, -1.0], "bottom": 0.0, "top": 2.2, "kind": "wall", "frame_m": 0.0}
+    room = [wall((-2, -3), (-2, 3), "brick"), wall((-2, 3), (3, 3)), wall((3, -3), (-2, -3))]
+    tall = lambda w: {**w, "height": 2.2}  # noqa: E731 - the walls as high as the pane: no lintel to draw
+    drawn_over = geometry([tall(w) for w in room + [wall((3, 3), (3, -3))]], [pane])
+    in_a_gap = geometry([tall(w) for w in room + [wall((3, 3), (3, 1)), wall((3, -1), (3, -3))]], [pane])
+    a, b = render(drawn_over, at=pose(x=0.5)), render(in_a_gap, at=pose(x=0.5))
+    assert np.array_equal(a.glass_mask, b.glass_mask) and a.glass_mask.mean() > 0.1
+    differ = np.abs(depth_m(a) - depth_m(b)) > 0.01
+    assert differ[a.glass_mask].mean() < 0.01

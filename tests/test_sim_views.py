@@ -89,3 +89,35 @@ def test_simulate_cli_facing_test_split(tmp_path, capsys):
     assert "splits" in capsys.readouterr().err
     assert main(["simulate", "pane_room", str(tmp_path / "s"), "--views", "facing"]) == 2
     assert "--dataset" in capsys.readouterr().err
+
+
+def test_facing_views_of_a_mirror_stand_in_front_of_it_and_see_it():
+    """A mirror hung on a partition is looked at from the side it reflects on only, and the camera's
+    own cast (not the raw one, which picks the wall or the mirror at random) settles the line of sight."""
+    from glassnav.sim.scene import parse_scene
+
+    scene = parse_scene({"format": "glassnav-scene", "version": 1, "name": "m", "seed": 3,
+                         "walls": [{"from": [3, 3], "to": [3, -3]}, {"from": [-2, -3], "to": [-2, 3]},
+                                   {"from": [8, -3], "to": [8, 3]}],
+                         "glass": [{"from": [3.0, 1.0], "to": [3.0, -1.0], "bottom": 0.3, "top": 1.9,
+                                    "kind": "mirror"}],
+                         "trajectory": {"waypoints": [[0, 0, 0], [1, 0, 0]]}})
+    geometry = build(scene)
+    rig = Rig.for_scene(scene, (96, 72))
+    views = facing_glass(scene, geometry, 8, float(rig.base_from_camera[2, 3]))
+    assert len(views) == 8 and all(v[0, 3] < 3.0 for v in views)
+    for i, world_from_base in enumerate(views[:3]):
+        assert render_frame(geometry, scene, rig, world_from_base, i)[0].glass_mask.mean() > 0.1
+
+
+def test_facing_views_of_a_high_window_keep_it_in_the_beam():
+    from glassnav.sim.views import MAX_ELEVATION_DEG
+
+    scene = pane_scene()
+    high = dataclasses.replace(scene, glass=(dataclasses.replace(scene.glass[0], bottom_m=0.9, top_m=2.0,
+                                                                 kind="window"),))
+    views = facing_glass(high, build(high), 20, eye_height_m=0.3)
+    assert views
+    for v in views:
+        distance = abs(v[0, 3] - 3.0)
+        assert math.degrees(math.atan2(1.0 - 0.3, distance)) <= MAX_ELEVATION_DEG + 1e-9  # the point at 1.0 m

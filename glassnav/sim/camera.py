@@ -6,7 +6,10 @@ Casts per frame: every pixel on ``full``; glass pixels again on ``full`` from 1 
 from the camera (through every pane); then one cast on ``full`` of the mirrored rays of the glass
 and mirror pixels and of mirrors seen through glass. Only pane pixels are cast more than once.
 A pane or frame lying in a wall's plane (a mirror hung on a wall) takes the hits on the wall
-within its rectangle, which the ray caster would otherwise share out at random between the two.
+within its rectangle, which the ray caster would otherwise share out at random between the two:
+a pane there is a window through the wall (on ``opaque`` too, rays go on past the wall within
+it); a mirror reflects on the side the scene is seen from (``SceneGeometry.interior_xy``) and
+shows the wall's back to the other side. A free-standing mirror reflects on both sides.
 
 RGB, in linear radiance (a white diffuse surface in daylight is about 1):
 
@@ -206,12 +209,33 @@ def _cast(geometry: SceneGeometry, baked: "_Baked", origins: np.ndarray, dirs: n
     fastest), with hits on a wall given to a pane or frame lying on it (see _coplanar)."""
     origins = np.asarray(origins, np.float32)
     o = np.broadcast_to(origins, (dirs.shape[1], 3)) if origins.ndim == 1 else np.ascontiguousarray(origins.T)
-    t, sid = geometry.cast(o, np.ascontiguousarray(dirs.T, np.float32), which)
-    for host, part in baked.coplanar:
+    d = np.ascontiguousarray(dirs.T, np.float32)
+    t, sid = geometry.cast(o, d, which)
+    surf = geometry.surfaces
+    if which == "opaque":  # a pane in a wall's plane is a window through it: go on past the wall
+        windows = [(host, part) for host, part, _ in baked.coplanar if baked.kind[part] == GLASS]
+        for _ in range(4 if windows else 0):
+            through = np.zeros(len(t), bool)
+            for host, part in windows:
+                on_host = np.flatnonzero(sid == host)
+                through[on_host[_inside(surf, part, o[on_host] + t[on_host, None] * d[on_host])]] = True
+            if not through.any():
+                break
+            k = np.flatnonzero(through)
+            start = t[k] + REFLECT_OFFSET_M / np.linalg.norm(d[k], axis=1)
+            t_next, sid[k] = geometry.cast(o[k] + start[:, None] * d[k], d[k], "opaque")
+            t[k] = start + t_next
+    for host, part, front in baked.coplanar:
+        if which == "opaque" and baked.kind[part] in (GLASS, MIRROR):
+            continue
         on_host = np.flatnonzero(sid == host)
-        if len(on_host) and (which == "full" or baked.kind[part] not in (GLASS, MIRROR)):
-            p = np.take(o, on_host, axis=0) + t[on_host, None] * np.take(dirs.T, on_host, axis=0)
-            sid[on_host[_inside(geometry.surfaces, part, p)]] = part
+        if len(on_host):
+            p = o[on_host] + t[on_host, None] * d[on_host]
+            sid[on_host[_inside(surf, part, p)]] = part
+        if front:  # a hung mirror seen from behind is the wall's back
+            on_part = np.flatnonzero(sid == part)
+            behind = on_part[(d[on_part] @ surf.normal[part]) * front > 0]
+            sid[behind] = host
     return t, sid
 
 
@@ -242,7 +266,7 @@ class _Baked:
     table: np.ndarray  # (_ROWS, S) float32, rows below
     tint: np.ndarray  # (3, S) float32
     lightmap: np.ndarray  # (total,) float32 lamp irradiance per unit lamp power, both sides of every surface
-    coplanar: tuple[tuple[int, int], ...]  # (wall, pane or frame lying on it) surface ids, see _coplanar
+    coplanar: tuple[tuple[int, int, float], ...]  # (wall, pane or frame lying on it, front), see _coplanar
 
 
 # Rows of _Baked.table: normal (3); light-map coordinates in cells are p . A - A0 and p . B - B0
@@ -259,7 +283,7 @@ def _baked(geometry: SceneGeometry) -> _Baked:
     key = id(geometry)
     if key in _BAKED and _BAKED[key][0]() is geometry:
         return _BAKED[key][1]
-    baked = _bake(geometry.surfaces)
+    baked = _bake(geometry.surfaces, geometry.interior_xy)
     _BAKED[key] = (weakref.ref(geometry), baked)
     weakref.finalize(geometry, _BAKED.pop, key, None)
     return baked
@@ -280,7 +304,7 @@ def _lamps(surf: Surfaces) -> np.ndarray:
     return np.concatenate([xy, np.full((len(xy), 1), corners[0, 2] - 0.01)], axis=1)
 
 
-def _bake(surf: Surfaces) -> _Baked:
+def _bake(surf: Surfaces, interior_xy: np.ndarray | None = None) -> _Baked:
     lamps = _lamps(surf)
     length = np.stack([np.linalg.norm(surf.u, axis=1), np.linalg.norm(surf.v, axis=1)])
     unit_u, unit_v = surf.u / length[0, :, None], surf.v / length[1, :, None]
@@ -294,26 +318,34 @@ def _bake(surf: Surfaces) -> _Baked:
     table = np.concatenate([surf.normal.T, a.T, (surf.origin * a).sum(1)[None], b.T, (surf.origin * b).sum(1)[None],
                             1.0 / per_cell, cells, start]).astype(np.float32)
     return _Baked(np.append(surf.kind, -1), table, surf.tint.T.astype(np.float32),
-                  np.concatenate([m for pair in maps for m in pair]).astype(np.float32), _coplanar(surf))
+                  np.concatenate([m for pair in maps for m in pair]).astype(np.float32), _coplanar(surf, interior_xy))
 
 
-def _coplanar(surf: Surfaces, tol_m: float = 1e-3) -> tuple[tuple[int, int], ...]:
-    """(wall or box face, pane or frame) pairs in one plane that overlap, e.g. a mirror hung on a wall.
+def _coplanar(surf: Surfaces, interior_xy: np.ndarray | None = None,
+              tol_m: float = 1e-3) -> tuple[tuple[int, int, float], ...]:
+    """(wall or box face, pane or frame, front) triples in one plane that overlap, e.g. a mirror
+    hung on a wall.
 
     The ray caster picks either of two coplanar triangles at random, so such a mirror shows as
-    speckle (or one of its two triangles); a hit on the wall within the pane is the pane's.
+    speckle (or one of its two triangles); a hit on the wall within the pane is the pane's. front:
+    for a mirror, +1 or -1, the side of its normal that faces ``interior_xy`` (the one it reflects
+    on); 0 for panes, frames, or without ``interior_xy``.
     """
     parts = np.flatnonzero(np.isin(surf.kind, (GLASS, MIRROR, FRAME)))
     hosts = np.flatnonzero(np.isin(surf.kind, (WALL, BOX)))
-    pairs = []
+    triples = []
     for part in parts:
         centre = surf.origin[part] + 0.5 * (surf.u[part] + surf.v[part])
         parallel = np.abs(surf.normal[hosts] @ surf.normal[part]) > 1 - 1e-6
         offset = np.abs(np.einsum("ij,ij->i", surf.normal[hosts], centre - surf.origin[hosts]))
+        front = 0.0
+        if surf.kind[part] == MIRROR and interior_xy is not None:
+            side = float(surf.normal[part, :2] @ (np.asarray(interior_xy, float) - centre[:2]))
+            front = 1.0 if side >= 0 else -1.0
         for host in hosts[parallel & (offset < tol_m)]:
             if _inside(surf, host, centre[None])[0]:
-                pairs.append((int(host), int(part)))
-    return tuple(pairs)
+                triples.append((int(host), int(part), front))
+    return tuple(triples)
 
 
 def _bake_surface(origin, u, v, normal, cells, lamps, tile: int = 48) -> tuple[np.ndarray, np.ndarray]:

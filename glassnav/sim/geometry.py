@@ -53,6 +53,9 @@ class SceneGeometry:
     opaque: object
     full_ids: np.ndarray  # geometry id in ``full`` -> surface id
     opaque_ids: np.ndarray
+    # A point (x, y) on the side the scene is seen from (interior_xy): a mirror hung on a wall
+    # reflects towards it, and shows the wall's back to the far side. None: both sides reflect.
+    interior_xy: np.ndarray | None = None
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray, which: str = "full") -> tuple[np.ndarray, np.ndarray]:
         """First hit of rays (N, 3) along unit or scaled ``dirs``: (t (N,), surface id (N,), -1 = miss).
@@ -70,6 +73,14 @@ class SceneGeometry:
         sid = np.full(len(t), -1, np.int64)
         sid[hit] = ids[gid[hit]]
         return t, sid
+
+
+def interior_xy(scene: Scene) -> np.ndarray:
+    """Where the scene is seen from: the mean of its trajectory's waypoints, else its bounds' centre."""
+    if scene.trajectory is not None:
+        return np.mean([(x, y) for x, y, _ in scene.trajectory.waypoints], axis=0)
+    x0, y0, x1, y1 = scene.bounds_xy()
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
 
 def _rect(origin, u, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -154,4 +165,4 @@ def build(scene: Scene, margin_m: float = 2.0) -> SceneGeometry:
         if surfaces.kind[sid] not in (GLASS, MIRROR):
             opaque.add_triangles(verts, tris)
             opaque_ids.append(sid)
-    return SceneGeometry(surfaces, full, opaque, np.array(full_ids), np.array(opaque_ids))
+    return SceneGeometry(surfaces, full, opaque, np.array(full_ids), np.array(opaque_ids), interior_xy(scene))

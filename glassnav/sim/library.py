@@ -39,7 +39,11 @@ def resolve(name_or_path: str) -> Scene:
 def generate(seed: int) -> Scene:
     """A random rectangular room with glass: partitions, doors and windows, boxes, a lighting
     condition, and a trajectory that faces each pane squarely at 1.2 - 3 m (the radar sees glass
-    only near normal incidence). The same seed gives the same scene."""
+    only near normal incidence). The same seed gives the same scene.
+
+    Known limits (docs/scene-format.md counts them): boxes may stand on the trajectory, its legs may
+    cross a pane, the mirror may overlap a pane in its plane, and doors have no wall above them. Fixing
+    them changes every generated scene, so it waits for the next regeneration of the training data."""
     rng = np.random.default_rng(seed)
     w, d = rng.uniform(6.0, 12.0), rng.uniform(5.0, 9.0)
     ceiling = float(rng.uniform(2.5, 3.2))

@@ -13,12 +13,16 @@ import math
 import numpy as np
 
 from glassnav.geometry import from_xy_yaw
-from glassnav.sim.geometry import GLASS, MIRROR, SceneGeometry
+from glassnav.sim import camera as sim_camera
+from glassnav.sim.geometry import GLASS, MIRROR, SceneGeometry, interior_xy
 from glassnav.sim.scene import Scene
 
 #: Distance from the pane, metres, and how far the heading may turn off its normal, degrees.
 DISTANCE_M = (1.0, 3.0)
 YAW_JITTER_DEG = 10.0
+#: The point looked at lies at most this far above or below the camera's level, degrees: inside the
+#: radar's beam (40 degrees wide), so well inside the camera's vertical field of view.
+MAX_ELEVATION_DEG = 20.0
 #: Keep the camera this far inside the scene's bounds and off every box, metres.
 MARGIN_M = 0.4
 TRIES = 50
@@ -29,16 +33,17 @@ def facing_glass(scene: Scene, geometry: SceneGeometry, n: int, eye_height_m: fl
     found after TRIES draws); deterministic in ``scene.seed``.
 
     Each view stands DISTANCE_M from a point in the middle half of a pane, on the side the scene's
-    trajectory is on (one in five from the other side, where that lies inside the scene), heading
-    at the pane within YAW_JITTER_DEG of its normal, with a clear line of sight at ``eye_height_m``:
-    the first surface the ray to the point meets is that pane.
+    trajectory is on (one in five from the other side, where that lies inside the scene; never for
+    a mirror, whose back is its wall), heading at the pane within YAW_JITTER_DEG of its normal, the
+    point within MAX_ELEVATION_DEG of level from ``eye_height_m``, with a clear line of sight: the
+    first surface the camera's ray to the point meets is that pane.
     """
     if not scene.glass or n <= 0:
         return []
     rng = np.random.default_rng([scene.seed, 0x6A55])
     x0, y0, x1, y1 = scene.bounds_xy()
     lo, hi = np.array([x0, y0]) + MARGIN_M, np.array([x1, y1]) - MARGIN_M
-    inside = _trajectory_centre(scene)
+    inside = interior_xy(scene)
     out = []
     for k in range(n):
         index = k % len(scene.glass)
@@ -56,27 +61,26 @@ def _draw(scene, geometry, index, inside, lo, hi, eye_height_m, rng) -> np.ndarr
     if normal @ (inside - a) < 0:
         normal = -normal
     z = float(np.clip(eye_height_m, g.bottom_m + 0.1, g.top_m - 0.1))
+    baked = sim_camera._baked(geometry)
     for _ in range(TRIES):
         target = a + (b - a) * rng.uniform(0.25, 0.75)
-        side = normal if rng.random() < 0.8 else -normal  # now and then the far side of a partition
-        stand = target + side * rng.uniform(*DISTANCE_M)
+        far_side = g.kind != "mirror" and rng.random() >= 0.8  # now and then the far side of a partition
+        side = -normal if far_side else normal
+        distance = rng.uniform(*DISTANCE_M)
+        stand = target + side * distance
         if np.any(stand < lo) or np.any(stand > hi) or _in_a_box(scene, stand):
             continue
+        if math.degrees(math.atan2(abs(z - eye_height_m), distance)) > MAX_ELEVATION_DEG:
+            continue
         ray = np.append(target - stand, z - eye_height_m)
-        _, sid = geometry.cast(np.array([[*stand, eye_height_m]]), ray[None], "full")
+        # The camera's own cast: it settles which of a wall and a mirror hung on it the ray meets.
+        _, sid = sim_camera._cast(geometry, baked, np.array([*stand, eye_height_m]), ray[:, None], "full")
         s = geometry.surfaces
         if sid[0] < 0 or s.kind[sid[0]] not in (GLASS, MIRROR) or s.element[sid[0]] != index:
             continue
         yaw = math.atan2(-side[1], -side[0]) + math.radians(rng.uniform(-YAW_JITTER_DEG, YAW_JITTER_DEG))
         return from_xy_yaw(float(stand[0]), float(stand[1]), yaw)
     return None
-
-
-def _trajectory_centre(scene: Scene) -> np.ndarray:
-    if scene.trajectory is not None:
-        return np.mean([(x, y) for x, y, _ in scene.trajectory.waypoints], axis=0)
-    x0, y0, x1, y1 = scene.bounds_xy()
-    return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
 
 def _in_a_box(scene: Scene, p: np.ndarray) -> bool:
