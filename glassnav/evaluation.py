@@ -86,6 +86,9 @@ def map_metrics(truth: GridMap, grid: GridMap, visible: np.ndarray, tolerance_ce
 
     if visible.shape != truth.shape:
         raise InputError(f"visible must have the truth's shape {truth.shape}, got {visible.shape}")
+    if not math.isclose(grid.resolution_m, truth.resolution_m, rel_tol=1e-6):
+        raise InputError(f"map: expected the ground truth's resolution {truth.resolution_m} m, got "
+                         f"{grid.resolution_m} m (the one-cell tolerance is in cells)")
     rows, cols = np.nonzero(visible)
     rc, inside = lookup(truth, visible, grid)
     occ = np.zeros(len(rows), bool)

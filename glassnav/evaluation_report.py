@@ -35,11 +35,13 @@ def bench_maps(size=(320, 240), lightings=None, scenes=None, max_frames=None, fi
     rows, figures = [], {}
     for name in scenes or builtin_names():
         scene = resolve(name)  # a built-in name, generated_<seed> or a scene file
-        # The scene's own lighting first: the figure shows that one.
-        order = (scene.lighting,) + tuple(x for x in lightings if x != scene.lighting)
+        # The scene's own lighting first, when asked for: the figure shows that one. Every scene runs
+        # the same lightings, so each weighs the same in the means.
+        shown = scene.lighting if scene.lighting in lightings else lightings[0]
+        order = (shown,) + tuple(x for x in lightings if x != shown)
         scene_rows = evaluate_scene(scene, size, order, METHODS, segmenter, max_frames, keep_maps=True)
         if figures_dir is not None:
-            figures[name] = map_figure(scene_rows, Path(figures_dir) / f"maps_{name}.png", scene.lighting)
+            figures[name] = map_figure(scene_rows, Path(figures_dir) / f"maps_{name}.png", shown)
         for r in scene_rows:
             r.pop("map"), r.pop("truth")
         rows += scene_rows

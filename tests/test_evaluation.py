@@ -1,5 +1,6 @@
 """Map metrics on hand-made grids with known answers."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -285,3 +286,11 @@ def test_goals_on_scenes_without_glass_are_not_applicable():
                                              "walls": [{"from": [0, 0], "to": [2, 0]}]}))
     held, seen, cells = glass_recall(no_glass, no_glass)
     assert cells == 0 and math.isnan(held) and math.isnan(seen) and math.isnan(glass_free_share(no_glass, no_glass))
+
+
+def test_a_map_at_another_resolution_is_refused():
+    from glassnav.errors import InputError
+
+    coarse = dataclasses.replace(TRUTH, resolution_m=2 * RES)
+    with pytest.raises(InputError, match="expected the ground truth's resolution"):
+        map_metrics(TRUTH, coarse, ALL)

@@ -91,7 +91,7 @@ class LightLevel:
     """One lighting condition, in radiance units where a white diffuse surface in daylight is ~1."""
 
     ambient: float  # irradiance on every surface
-    lamp: float  # power of each ceiling lamp (irradiance at 1 m straight below)
+    lamp: float  # power of each ceiling lamp: irradiance lamp / (1 + 0.5^2) = 0.8 lamp at 1 m straight below
     panel: float  # radiance of a lamp diffuser, seen directly or reflected
     outside: float  # radiance beyond the scene (sky through windows)
     sun: float = 0.0  # peak radiance of the glare lobe
