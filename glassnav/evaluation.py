@@ -168,8 +168,8 @@ def run_octomap(frames: list, config: GlassnavConfig) -> tuple[GridMap, dict]:
     Rays are cut at the grid's ``obstacle_max_range_m`` (OctoMap has one range for marking and
     clearing; glassnav marks obstacles to that range). Each voxel is classified with the grid's own
     thresholds (nav2's 0.65 occupied / 0.196 free), not OctoMap's 0.5, so both maps leave a cell
-    with undecided evidence unknown: a column is occupied when a voxel in the band is, free when
-    every voxel in the band is free, unknown otherwise (``project_voxels``)."""
+    with undecided evidence unknown: a column is occupied when a voxel in the band is, else free
+    when one is, else unknown (``project_voxels``)."""
     try:
         import pyoctomap
     except ImportError:
@@ -212,8 +212,8 @@ def octomap_voxels(tree) -> tuple[np.ndarray, np.ndarray]:
 def project_voxels(centres_xyz: np.ndarray, log_odds: np.ndarray, grid: GridConfig) -> GridMap:
     """Voxel centres (world frame, m) and their log-odds -> a 2D GridMap over ``grid``'s height band.
 
-    A cell takes the highest log-odds of its voxels in the band, so it is occupied when one of them
-    is (by the grid's thresholds), free when all are free, and otherwise observed but unknown."""
+    By the grid's thresholds, a cell is occupied when one of its voxels in the band is, free when
+    none is and one is free, and otherwise (every voxel undecided) observed but unknown."""
     res = grid.resolution_m
     pts = np.asarray(centres_xyz, float).reshape(-1, 3)
     lo_odds = np.asarray(log_odds, np.float32).reshape(-1)
@@ -224,10 +224,16 @@ def project_voxels(centres_xyz: np.ndarray, log_odds: np.ndarray, grid: GridConf
     hi = np.floor(allp[:, :2].max(axis=0) / res).astype(int) + 2
     shape = (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
     cells = np.floor(pts[:, :2] / res).astype(int) - lo
-    cell_log_odds = np.full(shape, -np.inf, np.float32)
-    np.maximum.at(cell_log_odds, (cells[:, 1], cells[:, 0]), lo_odds)
-    observed = np.isfinite(cell_log_odds)
-    return GridMap(log_odds=np.where(observed, cell_log_odds, 0.0).astype(np.float32),
+    at = (cells[:, 1], cells[:, 0])
+    highest, lowest = np.full(shape, -np.inf, np.float32), np.full(shape, np.inf, np.float32)
+    np.maximum.at(highest, at, lo_odds)
+    np.minimum.at(lowest, at, lo_odds)
+    observed = np.isfinite(highest)
+    # Occupied if a voxel is, else free if a voxel is (the band's other voxels undecided: as a 2D
+    # projection of an OctoMap, octomap_server's, reads them), else unknown.
+    cell = np.where(highest >= grid.occupied_logodds, highest,
+                    np.where(lowest <= grid.free_logodds, lowest, highest))
+    return GridMap(log_odds=np.where(observed, cell, 0.0).astype(np.float32),
                    glass=np.zeros(shape, np.float32), observed=observed,
                    origin_xy_m=(float(lo[0] * res), float(lo[1] * res)), resolution_m=res,
                    occupied_logodds=grid.occupied_logodds, free_logodds=grid.free_logodds,

@@ -107,10 +107,11 @@ def test_visibility_stops_at_the_first_obstacle():
 
 def test_project_voxels_band_and_occupied_wins():
     g = GridConfig(resolution_m=0.1)
+    undecided = 0.5 * (g.occupied_logodds + g.free_logodds)
     centres = np.array([[0.05, 0.05, 0.025], [0.05, 0.05, 0.9], [0.35, 0.05, 2.5],  # floor, in band, above
-                        [0.05, 0.05, 0.5], [0.15, 0.05, 0.5], [0.25, 0.05, 0.5], [0.25, 0.05, 1.0]])
-    log_odds = np.array([g.clamp_max, g.clamp_max, g.clamp_max, g.clamp_min, g.clamp_min, g.clamp_min,
-                         0.5 * (g.occupied_logodds + g.free_logodds)])  # the last voxel: undecided
+                        [0.05, 0.05, 0.5], [0.15, 0.05, 0.5], [0.15, 0.05, 1.2], [0.25, 0.05, 1.0]])
+    log_odds = np.array([g.clamp_max, g.clamp_max, g.clamp_max, g.clamp_min, g.clamp_min, undecided,
+                         undecided])  # (0.15, 0.05): free and undecided voxels; (0.25, 0.05): one undecided
     m = project_voxels(centres, log_odds, g)
     cell = {name: m.cell_of(np.array([xy]))[0] for name, xy in
             (("both", (0.05, 0.05)), ("free", (0.15, 0.05)), ("undecided", (0.25, 0.05)), ("above", (0.35, 0.05)))}
