@@ -44,7 +44,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, GridConfig, ModelConfig
 from glassnav.errors import ConfigError, GlassnavError, InputError
 from glassnav.gridmap import GridMap
-from glassnav.metrics import lookup
+from glassnav.metrics import check_resolution, lookup
 
 log = logging.getLogger("glassnav")
 
@@ -86,9 +86,7 @@ def map_metrics(truth: GridMap, grid: GridMap, visible: np.ndarray, tolerance_ce
 
     if visible.shape != truth.shape:
         raise InputError(f"visible must have the truth's shape {truth.shape}, got {visible.shape}")
-    if not math.isclose(grid.resolution_m, truth.resolution_m, rel_tol=1e-6):
-        raise InputError(f"map: expected the ground truth's resolution {truth.resolution_m} m, got "
-                         f"{grid.resolution_m} m (the one-cell tolerance is in cells)")
+    check_resolution(truth, grid)
     rows, cols = np.nonzero(visible)
     rc, inside = lookup(truth, visible, grid)
     occ = np.zeros(len(rows), bool)

@@ -155,7 +155,7 @@ def maps_markdown(result: dict, command: str, machine: str, figure_link_prefix: 
     figs = result.get("figures", {})
     if figs:
         lines += ["", "Maps (ground truth, then " + ", ".join(LABELS[m] for m in FIGURE_METHODS)
-                  + "; the scene's own lighting):", ""]
+                  + "; the scene's own lighting where it ran, else the first one run, named in each title):", ""]
         for name, path in figs.items():
             if name != "stages":
                 lines.append(f"![{name}]({figure_link_prefix}{Path(path).name})")

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from glassnav.errors import InputError
 from glassnav.gridmap import GridMap
 
 
@@ -17,6 +18,13 @@ def lookup(truth: GridMap, mask: np.ndarray, grid: GridMap) -> tuple[np.ndarray,
     return rc, inside
 
 
+def check_resolution(truth: GridMap, grid: GridMap) -> None:
+    """The tolerances are in cells: ``grid`` must have the truth's resolution."""
+    if not math.isclose(grid.resolution_m, truth.resolution_m, rel_tol=1e-6):
+        raise InputError(f"map: expected the ground truth's resolution {truth.resolution_m} m, got "
+                         f"{grid.resolution_m} m (the one-cell tolerance is in cells)")
+
+
 def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tuple[float, float, int]:
     """Share of ground-truth glass cells that ``grid`` holds occupied within ``tolerance_cells``.
 
@@ -24,6 +32,7 @@ def glass_recall(truth: GridMap, grid: GridMap, tolerance_cells: int = 1) -> tup
     are NaN where there is nothing to count (no glass, or none observed). A pane on a cell boundary
     may be marked on either side, hence the tolerance.
     """
+    check_resolution(truth, grid)
     rc, inside = lookup(truth, truth.glass_mask(), grid)
     held = np.zeros(len(rc), bool)
     seen = np.zeros(len(rc), bool)
@@ -36,6 +45,7 @@ def glass_free_share(truth: GridMap, grid: GridMap, tolerance_cells: int = 0) ->
     """Share of ground-truth glass cells that ``grid`` calls free with no occupied cell within
     ``tolerance_cells``: what a planner would drive through. With a tolerance, a pane held in the
     cell beside a cell boundary it lies on (its other side is free space) is no gap. NaN without glass."""
+    check_resolution(truth, grid)
     rc, inside = lookup(truth, truth.glass_mask(), grid)
     free = np.zeros(len(rc), bool)
     free[inside] = grid.occupancy()[rc[inside, 0], rc[inside, 1]] == 0
@@ -49,6 +59,7 @@ def false_obstacle_share(truth: GridMap, grid: GridMap, tolerance_cells: int = 1
     over the cells ``grid`` observed that are free in the ground truth and as far from every obstacle."""
     import cv2
 
+    check_resolution(truth, grid)
     rows, cols = np.nonzero(grid.observed)
     rc = truth.cell_of(grid.center_of(rows, cols))
     inside = (rc[:, 0] >= 0) & (rc[:, 0] < truth.shape[0]) & (rc[:, 1] >= 0) & (rc[:, 1] < truth.shape[1])

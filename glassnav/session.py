@@ -28,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from glassnav.config import MAX_IMAGE_SIDE, MAX_RADAR_POINTS, CameraConfig, GlassnavConfig, RadarConfig
+from glassnav.config import MAX_IMAGE_SIDE, CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
 from glassnav.inputs import _check_size, check_rgb, check_stamp, is_uint16
@@ -198,12 +198,6 @@ def _read_header(path: Path) -> tuple[CameraConfig, RadarConfig, np.ndarray, np.
             obj.validate()
         except GlassnavError as exc:
             raise SessionError(str(exc), path=str(path), field=section) from None
-    if max(camera.width, camera.height) > MAX_IMAGE_SIDE:
-        raise SessionError(f"expected at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE} pixels, got {camera.width:g} x "
-                           f"{camera.height:g}", path=str(path), field="camera")
-    if radar.num_points > MAX_RADAR_POINTS:
-        raise SessionError(f"expected at most {MAX_RADAR_POINTS} points (an A121 frame's limit), got "
-                           f"{radar.num_points}", path=str(path), field="radar.num_points")
     extrinsics = []
     for name in ("base_from_camera", "camera_from_radar"):
         if name not in data:

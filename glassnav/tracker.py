@@ -260,6 +260,7 @@ class GlassPlaneTracker:
         # (N,) tentative. None: rebuilt from self.tracks when next needed (after restore).
         self._geometry: np.ndarray | None = None
         self._tentative: np.ndarray | None = None
+        self._arrays_of: list | None = None  # the list they were built for
 
     def state(self) -> dict:
         """The live tracks as plain data (JSON-able) for a checkpoint."""
@@ -291,10 +292,11 @@ class GlassPlaneTracker:
         return [t for t in (self.tracks[i] for i in near) if t.status == "confirmed"]
 
     def _geometry_of_tracks(self) -> np.ndarray:
-        """(N, 4) theta, d, s0, s1 of every track."""
-        if self._geometry is None or len(self._geometry) != len(self.tracks):
+        """(N, 4) theta, d, s0, s1 of every track; rebuilt when ``self.tracks`` was replaced."""
+        if self._geometry is None or self._arrays_of is not self.tracks or len(self._geometry) != len(self.tracks):
             self._geometry = np.array([_geometry_row(t) for t in self.tracks], np.float64).reshape(-1, 4)
             self._tentative = np.array([t.status == "tentative" for t in self.tracks], bool)
+            self._arrays_of = self.tracks
         return self._geometry
 
     def update(self, measurements: list[PlaneMeasurement], view: View | None = None,
@@ -362,7 +364,7 @@ class GlassPlaneTracker:
             if tr.hits >= cfg.confirm_hits:
                 tr.status = "confirmed"
         if self.removed:
-            self.tracks = list(itertools.compress(self.tracks, keep))
+            self.tracks = self._arrays_of = list(itertools.compress(self.tracks, keep))
             geometry, self._tentative = geometry[keep], self._tentative[keep]
         self.tracks += new
         self._geometry = np.concatenate([geometry, np.array([_geometry_row(t) for t in new]).reshape(-1, 4)])

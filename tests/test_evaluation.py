@@ -134,9 +134,13 @@ def test_octomap_voxels_are_voxel_centres_pruned_leaves_included():
     ys, zs = np.meshgrid(np.arange(-0.5, 0.5, 0.01), np.arange(0.0, 1.0, 0.01))
     wall = np.column_stack([np.full(ys.size, 2.01), ys.ravel(), zs.ravel()])
     tree.insertPointCloud(wall, np.array([0.01, 0.01, 0.51]), max_range=5.0)
-    sizes = {round(leaf.getSize(), 3) for leaf in tree.begin_leafs()}
+    sizes = [leaf.getSize() for leaf in tree.begin_leafs()]
     assert max(sizes) > 0.05  # pruned leaves present
     centres, log_odds = octomap_voxels(tree)
+    assert len(centres) == sum(round(size / 0.05) ** 3 for size in sizes)  # every voxel of every leaf
+    big = next(leaf for leaf in tree.begin_leafs() if leaf.getSize() > 0.05)
+    corner = np.asarray(big.getCoordinate()) - big.getSize() / 2 + 0.025  # a voxel inside a pruned leaf
+    assert np.isclose(centres, corner, atol=1e-4).all(axis=1).any()
     # Every voxel sits at a voxel centre (k + 1/2) * res, and the tree's own key lookup agrees.
     frac = centres / 0.05 - 0.5
     assert np.allclose(frac, np.round(frac), atol=1e-4)

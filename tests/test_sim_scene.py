@@ -128,6 +128,28 @@ def test_ground_truth_rasterises_every_wall_and_pane():
     assert 80 <= occupied[row].sum() <= 82
 
 
+@pytest.mark.parametrize("extra, glass_cells_at", [
+    ({"boxes": [{"center": [1.1, 2.75], "size": [0.3, 0.3, 0.8]}]}, "box"),  # a box pushed against the glass wall
+    ({"walls": [{"from": [1, 2], "to": [1, 3.5]}]}, "wall"),  # the pane drawn over a wall (a mirror hung on one)
+    ({"frame": 0.05, "top": 1.2}, "top bar"),  # a low pane: its top bar is in the band
+    ({}, "none"),
+])
+def test_a_glass_cell_is_one_where_the_pane_is_the_only_obstacle(extra, glass_cells_at):
+    pane = {"from": [1, 2], "to": [1, 3.5], "kind": "wall", "frame_m": extra.get("frame", 0.0),
+            "top": extra.get("top", 2.2)}
+    scene = _scene(glass=[pane], walls=extra.get("walls", []), boxes=extra.get("boxes", []))
+    gt = ground_truth_map(scene, GridConfig(resolution_m=0.05))
+    rc = gt.cell_of(np.array([[1.0, y] for y in np.linspace(2.01, 3.49, 60)]))
+    glass, occupied = gt.glass_mask()[rc[:, 0], rc[:, 1]], gt.occupied_mask()[rc[:, 0], rc[:, 1]]
+    assert occupied.all()
+    if glass_cells_at == "none":
+        assert glass.all()  # a frameless glass wall on its own: glass along its length
+    elif glass_cells_at == "box":
+        assert 0 < glass.sum() < len(glass) and not glass[np.abs(np.linspace(2.01, 3.49, 60) - 2.75) < 0.1].any()
+    else:
+        assert not glass.any()  # depth sees the wall, or the bar, in every cell
+
+
 @pytest.mark.parametrize("yaw_deg", [30, 45, 82, 97, 106])
 def test_a_rotated_glass_room_is_sealed_in_the_ground_truth(yaw_deg):
     """A square room of glass walls turned by yaw_deg: no 8-connected path from inside to out (point

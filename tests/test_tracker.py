@@ -290,3 +290,15 @@ def test_tracks_out_of_reach_cost_nothing_and_change_nothing():
     geometry = np.array([(t.kf.x[0, 0], t.kf.x[1, 0], t.extent[0], t.extent[1]) for t in kept.tracks])
     assert np.array_equal(kept._geometry, geometry)
     assert list(kept._tentative) == [t.status == "tentative" for t in kept.tracks]
+
+
+def test_replacing_the_track_list_rebuilds_the_kept_lines(rng):
+    a = run_frames(GlassPlaneTracker(TrackerConfig()), rng, 5)
+    b = GlassPlaneTracker(TrackerConfig())
+    far = View((SENSOR[0] + 50.0, SENSOR[1]), THETA + math.pi, math.radians(87), 6.0)
+    for _ in range(5):
+        shift = 50.0 * T[0]  # the same pane 50 m along x: its line and its extent along it move
+        b.update([measurement(THETA, D + 50.0 * N[0], s=(-1.0 + shift, 1.0 + shift))], far)
+    assert a.confirmed(tuple(SENSOR), 6.5) and len(a.tracks) == len(b.tracks) == 1
+    a.tracks = list(b.tracks)  # same length, other panes
+    assert a.confirmed(tuple(SENSOR), 6.5) == [] and a.confirmed(far.sensor_xy, 6.5) == b.tracks

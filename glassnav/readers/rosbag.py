@@ -31,7 +31,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig, positive_float
 from glassnav.errors import ConfigError, GlassnavError, SessionError
 from glassnav.geometry import check_rigid, pose_matrix
-from glassnav.session import CAMERA_FIELDS, MAX_IMAGE_SIDE, RADAR_FIELDS, Frame
+from glassnav.session import CAMERA_FIELDS, RADAR_FIELDS, Frame
 from glassnav.readers.ros_messages import (_check_size, _grid_text, _intrinsics, _span_text, _stamp_ns, _typestore,
                                            align_depth_to_colour, decode_point_cloud, header_stamp_ns,
                                            image_to_depth, image_to_rgb)
@@ -353,9 +353,6 @@ class RosbagRecording:
             self.radar.validate()
         except GlassnavError as exc:
             raise SessionError(str(exc), path=str(self.path)) from None
-        if max(self.camera.width, self.camera.height) > MAX_IMAGE_SIDE:
-            raise SessionError(f"camera intrinsics for {self.camera.width} x {self.camera.height} pixels; expected "
-                               f"at most {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE}", path=str(self.path))
         self._settle_extrinsics(scan.tree)
         if self.align:
             self._settle_alignment(scan)

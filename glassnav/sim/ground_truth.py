@@ -44,43 +44,45 @@ def _crossed_cells(a, b, res: float, origin: np.ndarray) -> np.ndarray:
 def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: float = 1.0) -> GridMap:
     """A GridMap of the scene: obstacles occupied, glass (and mirrors) also in the glass layer, free
     elsewhere, the scene's bounds and ``margin_m`` around them. Only what stands inside the grid's
-    height band counts. A glass cell is one whose only obstacle in the band is a pane: a window over
-    a sill in the band, a raised pane whose bottom frame bar is in the band and the cells of a frame's
-    side posts are opaque obstacles (depth sees them), not glass."""
+    height band counts. A glass cell is one whose only obstacle in the band is a pane: where a wall,
+    a box, a window's sill or lintel, a frame's bar or post stands in the band in the same cell,
+    depth sees an opaque obstacle there, and the cell is opaque."""
     grid = grid or GridConfig()
     res = grid.resolution_m
     x0, y0, x1, y1 = scene.bounds_xy()
     origin = np.array([math.floor((x0 - margin_m) / res) * res, math.floor((y0 - margin_m) / res) * res])
     w = int(math.ceil((x1 + margin_m - origin[0]) / res))
     h = int(math.ceil((y1 + margin_m - origin[1]) / res))
-    occupied = np.zeros((h, w), bool)
-    glass = np.zeros((h, w), bool)
+    opaque = np.zeros((h, w), bool)  # cells with something in the band that depth sees
+    panes = np.zeros((h, w), bool)
     band = (grid.min_height_m, grid.max_height_m)
 
     def overlaps(bottom: float, top: float) -> bool:
-        return bottom <= band[1] and top >= band[0]
+        return bottom < top and bottom <= band[1] and top >= band[0]
+
+    def mark(layer: np.ndarray, a, b) -> None:
+        rc = _crossed_cells(a, b, res, origin)
+        layer[rc[:, 0], rc[:, 1]] = True
 
     for wall in scene.walls:
         if overlaps(0.0, wall.height_m):
-            rc = _crossed_cells(wall.start, wall.end, res, origin)
-            occupied[rc[:, 0], rc[:, 1]] = True
+            mark(opaque, wall.start, wall.end)
     for pane in scene.glass:
-        rc = _crossed_cells(pane.start, pane.end, res, origin)
-        sill = pane.kind == "window" and pane.bottom_m > 0 and overlaps(0.0, pane.bottom_m)
-        bottom_bar = pane.frame_m > 0 and pane.bottom_m > 0 and overlaps(pane.bottom_m, pane.bottom_m + pane.frame_m)
-        if overlaps(pane.bottom_m, pane.top_m) or sill:
-            occupied[rc[:, 0], rc[:, 1]] = True
-        # Glass cells are those whose obstacle in the band is the pane alone: where a window's sill
-        # or a raised pane's bottom bar stands in the band, depth sees an opaque obstacle in the cell,
-        # and so in the cells of a frame's side posts.
-        if overlaps(pane.bottom_m, pane.top_m) and not (sill or bottom_bar):
-            glass[rc[:, 0], rc[:, 1]] = True
-            if pane.frame_m > 0:
-                along = (np.asarray(pane.end, float) - pane.start) / math.dist(pane.start, pane.end)
-                post = along * (pane.frame_m - 1e-6)  # a post ending on a cell boundary stays out of the next cell
-                for a, b in ((pane.start, pane.start + post), (pane.end - post, pane.end)):
-                    posts = _crossed_cells(a, b, res, origin)
-                    glass[posts[:, 0], posts[:, 1]] = False
+        f = pane.frame_m
+        low = pane.bottom_m + f if pane.bottom_m > 0 else 0.0  # no bottom bar on the floor
+        if overlaps(low, pane.top_m - f):
+            mark(panes, pane.start, pane.end)
+        # Its opaque parts: the frame's bars (posts full height), a window's sill and lintel.
+        bars = [(pane.top_m - f, pane.top_m)] + ([(pane.bottom_m, low)] if pane.bottom_m > 0 else [])
+        if pane.kind == "window":
+            bars += [(0.0, pane.bottom_m), (pane.top_m, scene.ceiling_m)]
+        if any(overlaps(*bar) for bar in bars):  # a bar of no height (frame_m 0, no sill) is none
+            mark(opaque, pane.start, pane.end)
+        if f > 0 and overlaps(pane.bottom_m, pane.top_m):
+            along = (np.asarray(pane.end, float) - pane.start) / math.dist(pane.start, pane.end)
+            post = along * (f - 1e-6)  # a post ending on a cell boundary stays out of the next cell
+            mark(opaque, pane.start, pane.start + post)
+            mark(opaque, pane.end - post, pane.end)
     for box in scene.boxes:
         if overlaps(0.0, box.size[2]):
             c, s = math.cos(math.radians(box.yaw_deg)), math.sin(math.radians(box.yaw_deg))
@@ -89,10 +91,12 @@ def ground_truth_map(scene: Scene, grid: GridConfig | None = None, margin_m: flo
             pix = (corners - origin) / res  # x -> col, y -> row
             filled = np.zeros((h, w), np.uint8)
             cv2.fillPoly(filled, [np.round(pix - 0.5).astype(np.int32)], 1)
-            occupied |= filled.astype(bool)
+            opaque |= filled.astype(bool)
             for a, b in zip(corners, np.roll(corners, -1, axis=0)):
                 rc = _segment_cells(a, b, res, origin)
-                occupied[rc[:, 0], rc[:, 1]] = True
+                opaque[rc[:, 0], rc[:, 1]] = True
+    occupied = opaque | panes
+    glass = panes & ~opaque
     log_odds = np.where(occupied, grid.clamp_max, grid.clamp_min).astype(np.float32)
     return GridMap(log_odds=log_odds, glass=np.where(glass, grid.glass_clamp_max, 0.0).astype(np.float32),
                    observed=np.ones((h, w), bool), origin_xy_m=(float(origin[0]), float(origin[1])),

@@ -74,10 +74,14 @@ class Trajectory:
     def segment_durations_s(self) -> np.ndarray:
         """(len(waypoints) - 1,) seconds per segment: its length at ``speed_m_s`` or its heading
         change at MAX_YAW_RATE_DEG_S, whichever takes longer."""
-        w = np.asarray(self.waypoints, dtype=np.float64)
-        dyaw = (np.diff(np.radians(w[:, 2])) + math.pi) % (2 * math.pi) - math.pi
-        length = np.linalg.norm(np.diff(w[:, :2], axis=0), axis=1)
-        return np.maximum(length / self.speed_m_s, np.abs(dyaw) / math.radians(MAX_YAW_RATE_DEG_S))
+        length = np.linalg.norm(np.diff(np.asarray(self.waypoints, dtype=np.float64)[:, :2], axis=0), axis=1)
+        return np.maximum(length / self.speed_m_s, np.abs(yaw_steps_rad(self)) / math.radians(MAX_YAW_RATE_DEG_S))
+
+
+def yaw_steps_rad(trajectory: Trajectory) -> np.ndarray:
+    """(len(waypoints) - 1,) heading change of each segment, the shorter way round, radians."""
+    yaw = np.radians(np.asarray(trajectory.waypoints, dtype=np.float64)[:, 2])
+    return (np.diff(yaw) + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

@@ -55,22 +55,22 @@ class Rig:
 
 def poses(scene: Scene, max_frames: int | None = None) -> list[np.ndarray]:
     """world_from_base of every frame; ``max_frames`` keeps that many, evenly spread."""
-    xyyaw = sample(_trajectory(scene))
-    return [from_xy_yaw(*xyyaw[i]) for i in pose_indices(scene, max_frames)]
+    return [from_xy_yaw(*p) for p in _kept(scene, max_frames)[1]]
 
 
 def pose_indices(scene: Scene, max_frames: int | None = None) -> np.ndarray:
     """Which of the trajectory's frames (at its rate_hz) :func:`poses` keeps."""
-    count = len(sample(_trajectory(scene)))
-    if max_frames is not None and count > max_frames:
-        return np.linspace(0, count - 1, max_frames).round().astype(int)
-    return np.arange(count)
+    return _kept(scene, max_frames)[0]
 
 
-def _trajectory(scene: Scene):
+def _kept(scene: Scene, max_frames: int | None) -> tuple[np.ndarray, np.ndarray]:
     if scene.trajectory is None:
         raise GlassnavError(f"scene '{scene.name}' has no trajectory to drive")
-    return scene.trajectory
+    xyyaw = sample(scene.trajectory)
+    keep = np.arange(len(xyyaw))
+    if max_frames is not None and len(xyyaw) > max_frames:
+        keep = np.linspace(0, len(xyyaw) - 1, max_frames).round().astype(int)
+    return keep, xyyaw[keep]
 
 
 def render_frame(geometry, scene: Scene, rig: Rig, world_from_base: np.ndarray, index: int, lighting=None):
@@ -90,10 +90,11 @@ def simulate_session(scene: Scene, out_dir: str | os.PathLike, size: tuple[int, 
     out = Path(out_dir)
     rig = Rig.for_scene(scene, size)
     geometry = build(scene)
-    frames = poses(scene, max_frames)
+    kept, xyyaw = _kept(scene, max_frames)
+    frames = [from_xy_yaw(*p) for p in xyyaw]
     # Stamped at the trajectory's own times: a session thinned by max_frames keeps the scene's speed.
     period_ns = int(round(1e9 / scene.trajectory.rate_hz))
-    stamps_ns = [int(k) * period_ns for k in pose_indices(scene, max_frames)]
+    stamps_ns = [int(k) * period_ns for k in kept]
     from tqdm import tqdm
 
     with SessionWriter(out, rig.camera, rig.radar, rig.base_from_camera, rig.camera_from_radar) as writer:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from glassnav.sim.scene import MAX_YAW_RATE_DEG_S, Trajectory
+from glassnav.sim.scene import MAX_YAW_RATE_DEG_S, Trajectory, yaw_steps_rad
 
 __all__ = ["MAX_YAW_RATE_DEG_S", "sample"]
 
@@ -22,7 +22,7 @@ def sample(trajectory: Trajectory) -> np.ndarray:
     """
     w = np.asarray(trajectory.waypoints, dtype=np.float64)
     xy, yaw = w[:, :2], np.radians(w[:, 2])
-    dyaw = (np.diff(yaw) + math.pi) % (2 * math.pi) - math.pi
+    dyaw = yaw_steps_rad(trajectory)
     duration = trajectory.segment_durations_s()
     ends = np.concatenate([[0.0], np.cumsum(duration)])
     times = np.arange(0.0, ends[-1] + 1e-9, 1.0 / trajectory.rate_hz)
