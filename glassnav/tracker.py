@@ -292,7 +292,8 @@ class GlassPlaneTracker:
         return [t for t in (self.tracks[i] for i in near) if t.status == "confirmed"]
 
     def _geometry_of_tracks(self) -> np.ndarray:
-        """(N, 4) theta, d, s0, s1 of every track; rebuilt when ``self.tracks`` was replaced."""
+        """(N, 4) theta, d, s0, s1 of every track; rebuilt when ``self.tracks`` was replaced (assign a
+        new list to change the tracks from outside: the arrays do not follow a list changed in place)."""
         if self._geometry is None or self._arrays_of is not self.tracks or len(self._geometry) != len(self.tracks):
             self._geometry = np.array([_geometry_row(t) for t in self.tracks], np.float64).reshape(-1, 4)
             self._tentative = np.array([t.status == "tentative" for t in self.tracks], bool)

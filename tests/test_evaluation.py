@@ -293,9 +293,12 @@ def test_goals_on_scenes_without_glass_are_not_applicable():
     assert cells == 0 and math.isnan(held) and math.isnan(seen) and math.isnan(glass_free_share(no_glass, no_glass))
 
 
-def test_a_map_at_another_resolution_is_refused():
+@pytest.mark.parametrize("metric", ["map_metrics", "glass_recall", "glass_free_share", "false_obstacle_share"])
+def test_a_map_at_another_resolution_is_refused(metric):
+    from glassnav import metrics
     from glassnav.errors import InputError
 
     coarse = dataclasses.replace(TRUTH, resolution_m=2 * RES)
+    score = (lambda t, g: map_metrics(t, g, ALL)) if metric == "map_metrics" else getattr(metrics, metric)
     with pytest.raises(InputError, match="expected the ground truth's resolution"):
-        map_metrics(TRUTH, coarse, ALL)
+        score(TRUTH, coarse)

@@ -282,6 +282,10 @@ def test_calibration_file_overrides_the_bag(tmp_path):
     cal.write_text(json.dumps({"camera": {"fxx": 1.0}}))
     with pytest.raises(SessionError, match="camera.fxx"):
         open_rosbag(tmp_path / "bag", calibration=cal)
+    # An absurd point count is refused before the grid of distances is made (10^13 would be 73 TiB).
+    cal.write_text(json.dumps({"radar": {"num_points": 10**13}}))
+    with pytest.raises(SessionError, match=r"radar.num_points: expected an integer in 1..65535"):
+        open_rosbag(tmp_path / "bag", calibration=cal)
 
 
 def test_missing_topics_and_extrinsics_are_named(tmp_path):

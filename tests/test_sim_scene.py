@@ -132,10 +132,12 @@ def test_ground_truth_rasterises_every_wall_and_pane():
     ({"boxes": [{"center": [1.1, 2.75], "size": [0.3, 0.3, 0.8]}]}, "box"),  # a box pushed against the glass wall
     ({"walls": [{"from": [1, 2], "to": [1, 3.5]}]}, "wall"),  # the pane drawn over a wall (a mirror hung on one)
     ({"frame": 0.05, "top": 1.2}, "top bar"),  # a low pane: its top bar is in the band
+    ({"kind": "window", "top": 1.2}, "lintel"),  # a frameless low window: the wall above it is in the band
+    ({"top": 1.2}, "none"),  # a frameless low glass wall: no bar of any height, glass all along
     ({}, "none"),
 ])
 def test_a_glass_cell_is_one_where_the_pane_is_the_only_obstacle(extra, glass_cells_at):
-    pane = {"from": [1, 2], "to": [1, 3.5], "kind": "wall", "frame_m": extra.get("frame", 0.0),
+    pane = {"from": [1, 2], "to": [1, 3.5], "kind": extra.get("kind", "wall"), "frame_m": extra.get("frame", 0.0),
             "top": extra.get("top", 2.2)}
     scene = _scene(glass=[pane], walls=extra.get("walls", []), boxes=extra.get("boxes", []))
     gt = ground_truth_map(scene, GridConfig(resolution_m=0.05))

@@ -31,6 +31,7 @@ import numpy as np
 from glassnav.config import CameraConfig, GlassnavConfig, RadarConfig, positive_float
 from glassnav.errors import ConfigError, GlassnavError, SessionError
 from glassnav.geometry import check_rigid, pose_matrix
+from glassnav.config import MAX_RADAR_POINTS
 from glassnav.session import CAMERA_FIELDS, RADAR_FIELDS, Frame
 from glassnav.readers.ros_messages import (_check_size, _grid_text, _intrinsics, _span_text, _stamp_ns, _typestore,
                                            align_depth_to_colour, decode_point_cloud, header_stamp_ns,
@@ -371,6 +372,9 @@ class RosbagRecording:
                 "step_length": int(round((distances_m[1] - distances_m[0]) / base_m)),
                 "num_points": int(distances_m.size), "base_step_length_m": base_m}
         fields = {**grid, **overrides}
+        if not isinstance(fields["num_points"], int) or not 0 < fields["num_points"] <= MAX_RADAR_POINTS:
+            raise SessionError(f"radar.num_points: expected an integer in 1..{MAX_RADAR_POINTS} (an A121 frame), "
+                               f"got {fields['num_points']!r}", path=str(self.path))
         expected_m = RadarConfig(**{k: fields[k] for k in grid}).distances_m()
         if fields["step_length"] < 1 or expected_m.shape != distances_m.shape or not np.allclose(
                 distances_m, expected_m, rtol=0.0, atol=RADAR_GRID_ATOL_M):
