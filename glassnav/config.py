@@ -459,11 +459,8 @@ class GlassnavConfig:
             raise ConfigError(f"maps must be one of {', '.join(MAPS)}, got {self.maps!r}")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if dataclasses.is_dataclass(value):
-                for g in dataclasses.fields(value):  # the config is written beside every result, as JSON
-                    v = getattr(value, g.name)
-                    if isinstance(v, float) and not math.isfinite(v):
-                        raise ConfigError(f"{f.name}.{g.name} must be a finite number, got {v!r}")
+            if dataclasses.is_dataclass(value):  # the config is written beside every result, as JSON
+                _finite(value, f.name)
             if hasattr(value, "validate"):
                 value.validate()
         from glassnav.geometry import check_rigid
@@ -595,9 +592,9 @@ def _integers(obj: Any, *names: str) -> None:
             raise ConfigError(f"{section}.{name} must be an integer, got {value!r}")
 
 
-def _finite(obj: Any) -> None:
-    """Every float field of the section is a finite number."""
-    section = type(obj).__name__.removesuffix("Config").lower()
+def _finite(obj: Any, section: str | None = None) -> None:
+    """Every float field of the section (named ``section``, else after its class) is a finite number."""
+    section = section or type(obj).__name__.removesuffix("Config").lower()
     for f in dataclasses.fields(obj):
         v = getattr(obj, f.name)
         if isinstance(v, float) and not math.isfinite(v):

@@ -182,17 +182,17 @@ def _summary(rows: list[dict]) -> list[str]:
     best = means.get("model_tracker")
     base = means.get("depth_only")
     if best and base:
-        ok_glass = _verdict(best["glass_recall"], best["glass_recall"] >= 0.95)
-        ok_opaque = _verdict(best["opaque_recall"] + base["opaque_recall"],
-                             best["opaque_recall"] >= base["opaque_recall"] - 0.01)
-        ok_false = _verdict(best["false_obstacles"] + base["false_obstacles"],
-                            best["false_obstacles"] - base["false_obstacles"] <= 0.02)
+        ok_glass = _verdict(best["glass_recall"] >= 0.95, best["glass_recall"])
+        ok_opaque = _verdict(best["opaque_recall"] >= base["opaque_recall"] - 0.01,
+                             best["opaque_recall"], base["opaque_recall"])
+        ok_false = _verdict(best["false_obstacles"] - base["false_obstacles"] <= 0.02,
+                            best["false_obstacles"], base["false_obstacles"])
         lines += ["", "Goals for the segmenter + tracker (means above): glass recall 95 % or more "
                   f"({ok_glass}), opaque recall within 1 point of the depth-only grid ({ok_opaque}), at most 2 "
                   f"points more false obstacles than the depth-only grid ({ok_false})."]
     return lines
 
 
-def _verdict(value: float, met: bool) -> str:
-    """'met' / 'NOT met', or 'n/a' where the figures are NaN (nothing to count, e.g. no glass)."""
-    return "n/a" if math.isnan(value) else "met" if met else "NOT met"
+def _verdict(met: bool, *figures: float) -> str:
+    """'met' / 'NOT met', or 'n/a' where a figure it rests on is NaN (nothing to count, e.g. no glass)."""
+    return "n/a" if any(math.isnan(x) for x in figures) else "met" if met else "NOT met"

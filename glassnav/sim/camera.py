@@ -203,6 +203,12 @@ def render(geometry: SceneGeometry, camera: CameraConfig, world_from_camera: np.
     return CameraFrame(rgb, depth, is_pane.reshape(h, w), true_depth)
 
 
+def cast(geometry: SceneGeometry, origins: np.ndarray, dirs: np.ndarray, which: str = "full") -> tuple[np.ndarray, np.ndarray]:
+    """What the camera's rays meet: origins (3,) or (3, N), dirs (3, N); t in units of |dirs| and the
+    surface id, a wall lying under a pane or mirror settled as the renderer settles it (:func:`_cast`)."""
+    return _cast(geometry, _baked(geometry), origins, dirs, which)
+
+
 def _cast(geometry: SceneGeometry, baked: "_Baked", origins: np.ndarray, dirs: np.ndarray,
           which: str) -> tuple[np.ndarray, np.ndarray]:
     """geometry.cast of rays in the (3,) or (3, N) layout used here (contiguous float32 (N, 3) casts

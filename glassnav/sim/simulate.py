@@ -58,12 +58,8 @@ def poses(scene: Scene, max_frames: int | None = None) -> list[np.ndarray]:
     return [from_xy_yaw(*p) for p in _kept(scene, max_frames)[1]]
 
 
-def pose_indices(scene: Scene, max_frames: int | None = None) -> np.ndarray:
-    """Which of the trajectory's frames (at its rate_hz) :func:`poses` keeps."""
-    return _kept(scene, max_frames)[0]
-
-
 def _kept(scene: Scene, max_frames: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """Which of the trajectory's frames (at its rate_hz) :func:`poses` keeps, and their x, y, yaw."""
     if scene.trajectory is None:
         raise GlassnavError(f"scene '{scene.name}' has no trajectory to drive")
     xyyaw = sample(scene.trajectory)

@@ -43,7 +43,7 @@ def facing_glass(scene: Scene, geometry: SceneGeometry, n: int, eye_height_m: fl
     rng = np.random.default_rng([scene.seed, 0x6A55])
     x0, y0, x1, y1 = scene.bounds_xy()
     lo, hi = np.array([x0, y0]) + MARGIN_M, np.array([x1, y1]) - MARGIN_M
-    inside = interior_xy(scene)
+    inside = geometry.interior_xy if geometry.interior_xy is not None else interior_xy(scene)
     out = []
     for k in range(n):
         index = k % len(scene.glass)
@@ -61,7 +61,6 @@ def _draw(scene, geometry, index, inside, lo, hi, eye_height_m, rng) -> np.ndarr
     if normal @ (inside - a) < 0:
         normal = -normal
     z = float(np.clip(eye_height_m, g.bottom_m + 0.1, g.top_m - 0.1))
-    baked = sim_camera._baked(geometry)
     for _ in range(TRIES):
         target = a + (b - a) * rng.uniform(0.25, 0.75)
         far_side = g.kind != "mirror" and rng.random() >= 0.8  # now and then the far side of a partition
@@ -74,7 +73,7 @@ def _draw(scene, geometry, index, inside, lo, hi, eye_height_m, rng) -> np.ndarr
             continue
         ray = np.append(target - stand, z - eye_height_m)
         # The camera's own cast: it settles which of a wall and a mirror hung on it the ray meets.
-        _, sid = sim_camera._cast(geometry, baked, np.array([*stand, eye_height_m]), ray[:, None], "full")
+        _, sid = sim_camera.cast(geometry, np.array([*stand, eye_height_m]), ray[:, None])
         s = geometry.surfaces
         if sid[0] < 0 or s.kind[sid[0]] not in (GLASS, MIRROR) or s.element[sid[0]] != index:
             continue
