@@ -27,7 +27,7 @@ from typing import IO, Callable
 import numpy as np
 
 from glassnav.config import CostmapConfig
-from glassnav.costmap import costmap_from_grid, costmap_to_occupancy_values
+from glassnav.costmap import RADIUS_SLACK_M, costmap_from_grid, costmap_to_occupancy_values, lethal_distance_m
 from glassnav.errors import InputError, MapFileError
 from glassnav.gridmap import GridMap
 from glassnav.pnm import MAX_QUANTUM, encode_pgm, load_image
@@ -73,16 +73,19 @@ def write_nav2_map(grid: GridMap, yaml_path, image_name: str | None = None) -> P
     Pixels as nav2's map_saver writes them: 0 occupied (depth obstacles and glass), 254 free,
     205 unknown. ``image_name`` defaults to the YAML's stem + ``.pgm``. Returns ``yaml_path``.
     """
-    occupancy = occupancy_grid_array(grid)
-    pixels = np.full(occupancy.shape, UNKNOWN_PIXEL, dtype=np.uint8)
-    pixels[occupancy == 0] = FREE_PIXEL
-    pixels[occupancy == 100] = OCCUPIED_PIXEL
-    return _write_map_files(grid, yaml_path, image_name, pixels, "trinary")
+    atomic_write_all(_nav2_map_files(grid, yaml_path, image_name))
+    return Path(yaml_path)
 
 
 def write_keepout_mask(grid: GridMap, yaml_path, image_name: str | None = None,
-                       background: str = "unknown") -> Path:
-    """Write a nav2 keepout filter mask: glass cells occupied (pixel 0), trinary mode.
+                       background: str = "unknown", margin_m: float = 0.0) -> Path:
+    """Write a nav2 keepout filter mask: glass cells occupied (pixel 0), trinary mode, and with
+    ``margin_m`` > 0 every cell whose centre lies within ``margin_m`` of a glass cell's centre.
+
+    nav2 applies costmap filters after every layer, on the finished costmap, so no inflation layer
+    ever sees the mask: a planner that checks only the robot centre could graze a pane marked by
+    its cells alone. :func:`write_all` passes the costmap's inscribed radius as the margin, the
+    band where nav2's own inflation would mark the centre as a collision (cost 253).
 
     Other cells are unknown (205) by default, not free: ``KeepoutFilter`` skips unknown mask
     cells but copies any known mask cost over an unknown costmap cell, so a free background would
@@ -94,16 +97,10 @@ def write_keepout_mask(grid: GridMap, yaml_path, image_name: str | None = None,
     keepout_filter_mask``, ``base: 0.0``, ``multiplier: 1.0``; manage both with a lifecycle
     manager; and in the global (and local) costmap add ``filters: ["keepout_filter"]`` with
     ``keepout_filter: {plugin: "nav2_costmap_2d::KeepoutFilter", enabled: true,
-    filter_info_topic: costmap_filter_info}``. Filters are not inflated: list an inflation layer
-    after the filter if the planner checks only the robot centre.
+    filter_info_topic: costmap_filter_info}``.
     """
-    if background not in ("unknown", "free"):
-        raise InputError(f"background must be 'unknown' or 'free', got {background!r}")
-    _check_grid(grid)
-    pixels = np.full(grid.shape, UNKNOWN_PIXEL if background == "unknown" else FREE_PIXEL,
-                     dtype=np.uint8)
-    pixels[grid.glass_mask()] = OCCUPIED_PIXEL
-    return _write_map_files(grid, yaml_path, image_name, pixels, "trinary")
+    atomic_write_all(_keepout_files(grid, yaml_path, image_name, background, margin_m))
+    return Path(yaml_path)
 
 
 def write_costmap(grid: GridMap, config: CostmapConfig, path, image_name: str | None = None) -> Path:
@@ -111,31 +108,72 @@ def write_costmap(grid: GridMap, config: CostmapConfig, path, image_name: str | 
     nav2's costmap publisher gives those costs (0 free, 1..98 inflated, 99 inscribed, 100 lethal;
     unknown as 255) plus a ``mode: raw`` YAML at ``path`` with the grid's georeferencing.
 
-    map_server in raw mode serves 0..100 as they are and 255 as unknown (-1), so the map topic carries
-    what a costmap topic would; a static layer with ``trinary_costmap: false`` turns them back into
-    costs (value / 100 * 254). The exact costs: :func:`costmap_from_grid` of ``map.npz``. The
-    inflation parameters are YAML comments.
+    map_server in raw mode serves 0..100 as they are and 255 as unknown (-1), so the map topic
+    carries what a costmap topic would: for viewing, and for planners that read costs from an
+    OccupancyGrid. It is not a way back into costmap_2d: a static layer (``trinary_costmap:
+    false``) scales values by 254 / 100 with truncation, so 100 comes back lethal but the
+    inscribed 99 comes back 251, below 253. For nav2, give its static layer :func:`write_nav2_map`'s
+    map and let its inflation layer inflate. The exact costs: :func:`costmap_from_grid` of
+    ``map.npz``. The inflation parameters are YAML comments.
     """
+    atomic_write_all(_costmap_files(grid, config, path, image_name))
+    return Path(path)
+
+
+Writes = list[tuple[Path, Callable[[IO[bytes]], object]]]
+
+
+def _nav2_map_files(grid: GridMap, yaml_path, image_name: str | None) -> Writes:
+    occupancy = occupancy_grid_array(grid)
+    pixels = np.full(occupancy.shape, UNKNOWN_PIXEL, dtype=np.uint8)
+    pixels[occupancy == 0] = FREE_PIXEL
+    pixels[occupancy == 100] = OCCUPIED_PIXEL
+    return _map_files(grid, yaml_path, image_name, pixels, "trinary")
+
+
+def _keepout_files(grid: GridMap, yaml_path, image_name: str | None, background: str,
+                   margin_m: float) -> Writes:
+    if background not in ("unknown", "free"):
+        raise InputError(f"background must be 'unknown' or 'free', got {background!r}")
+    if isinstance(margin_m, bool) or not isinstance(margin_m, (int, float)) \
+            or not (math.isfinite(margin_m) and margin_m >= 0):
+        raise InputError(f"margin_m must be a finite number of metres >= 0, got {margin_m!r}")
+    _check_grid(grid)
+    pixels = np.full(grid.shape, UNKNOWN_PIXEL if background == "unknown" else FREE_PIXEL,
+                     dtype=np.uint8)
+    glass = grid.glass_mask()
+    if margin_m > 0:
+        # the same centre-to-centre distance the costmap inflates by, and its slack at a radius
+        # that is a multiple of the resolution
+        distance_m = lethal_distance_m(glass, float(grid.resolution_m), margin_m)
+        glass = distance_m <= margin_m + RADIUS_SLACK_M
+    pixels[glass] = OCCUPIED_PIXEL
+    return _map_files(grid, yaml_path, image_name, pixels, "trinary")
+
+
+def _costmap_files(grid: GridMap, config: CostmapConfig, path, image_name: str | None) -> Writes:
+    _check_grid(grid)
     values = costmap_to_occupancy_values(costmap_from_grid(grid, config))
     pixels = np.where(values < 0, 255, values).astype(np.uint8)
     comments = ["glassnav costmap: pixels are nav2 OccupancyGrid cost values (100 lethal, 99 inscribed, "
-                "255 unknown); serve with map_server, read as costs with trinary_costmap: false",
+                "255 unknown) for map_server in raw mode; not a static layer's input (it reads 99 as 251)",
                 f"inscribed_radius_m: {_yaml_float(config.inscribed_radius_m)}, inflation_radius_m: "
                 f"{_yaml_float(config.inflation_radius_m)}, cost_scaling_factor: "
                 f"{_yaml_float(config.cost_scaling_factor)}, inflate_unknown: "
                 f"{str(bool(config.inflate_unknown)).lower()}"]
-    return _write_map_files(grid, path, image_name, pixels, "raw", comments)
+    return _map_files(grid, path, image_name, pixels, "raw", comments)
 
 
-def _write_map_files(grid: GridMap, yaml_path, image_name: str | None, pixels: np.ndarray,
-                     mode: str, comments: list[str] | tuple = ()) -> Path:
+def _map_files(grid: GridMap, yaml_path, image_name: str | None, pixels: np.ndarray,
+               mode: str, comments: list[str] | tuple = ()) -> Writes:
+    """The image, then the YAML that names it (renamed in that order: a YAML on disk never names
+    an image that is not there yet)."""
     _check_grid(grid)
     yaml_path = Path(yaml_path)
     if yaml_path.suffix.lower() not in (".yaml", ".yml"):
         raise InputError(f"{yaml_path}: a map's metadata file must end in .yaml or .yml")
     name = _image_name(yaml_path, image_name)
-    # Image first: a YAML on disk never names an image that is not there yet.
-    atomic_write(yaml_path.parent / name, lambda f: f.write(encode_pgm(pixels[::-1])))
+    image = encode_pgm(pixels[::-1])
     x, y = (float(v) for v in grid.origin_xy_m)
     lines = [f"# {c}" for c in comments] + [
         f"image: {_yaml_str(name)}",
@@ -146,9 +184,8 @@ def _write_map_files(grid: GridMap, yaml_path, image_name: str | None, pixels: n
         f"occupied_thresh: {OCCUPIED_THRESH}",
         f"free_thresh: {FREE_THRESH}",
     ]
-    text = "\n".join(lines) + "\n"
-    atomic_write(yaml_path, lambda f: f.write(text.encode("utf-8")))
-    return yaml_path
+    text = ("\n".join(lines) + "\n").encode("utf-8")
+    return [(yaml_path.parent / name, lambda f: f.write(image)), (yaml_path, lambda f: f.write(text))]
 
 
 # --- reading nav2 maps --------------------------------------------------------------------------
@@ -255,6 +292,10 @@ def save_npz(grid: GridMap, path, config_dict: dict | None = None) -> Path:
 
     ``config_dict`` is stored as JSON in a 0-d unicode array ``config_json`` (no pickles).
     """
+    return atomic_write_all(_npz_files(grid, path, config_dict))[0]
+
+
+def _npz_files(grid: GridMap, path, config_dict: dict | None) -> Writes:
     _check_grid(grid)
     arrays = {"format_version": np.array(NPZ_FORMAT_VERSION, dtype=np.int64),
               "log_odds": np.asarray(grid.log_odds), "glass": np.asarray(grid.glass),
@@ -267,7 +308,7 @@ def save_npz(grid: GridMap, path, config_dict: dict | None = None) -> Path:
             arrays["config_json"] = np.array(json.dumps(config_dict, allow_nan=False), dtype=np.str_)
         except (TypeError, ValueError) as exc:
             raise InputError(f"config_dict must be JSON-serialisable: {exc}") from None
-    return atomic_write(Path(path), lambda f: np.savez_compressed(f, **arrays))
+    return [(Path(path), lambda f: np.savez_compressed(f, **arrays))]
 
 
 def load_npz(path) -> GridMap:
@@ -359,17 +400,20 @@ def write_all(grid: GridMap, costmap_config: CostmapConfig, out_dir, stem: str =
     if not isinstance(stem, str) or not re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*", stem) \
             or stem in ("glass_mask", "costmap"):
         raise InputError(f"stem must be a plain file name other than glass_mask/costmap, got {stem!r}")
+    if not isinstance(costmap_config, CostmapConfig):
+        raise InputError(f"costmap_config must be a CostmapConfig, got {type(costmap_config).__name__}")
     _check_grid(grid)
     out = Path(out_dir)
+    # Every file is made before any is renamed into place: a bad config or a full disk leaves the
+    # folder's previous exports as they were, not half replaced.
+    writes = (_nav2_map_files(grid, out / f"{stem}.yaml", None)
+              + _keepout_files(grid, out / "glass_mask.yaml", None, "unknown", costmap_config.inscribed_radius_m)
+              + _costmap_files(grid, costmap_config, out / "costmap.yaml", None)
+              + _npz_files(grid, out / f"{stem}.npz", config_dict))
     out.mkdir(parents=True, exist_ok=True)
-    paths = {"map_yaml": write_nav2_map(grid, out / f"{stem}.yaml"),
-             "map_image": out / f"{stem}.pgm",
-             "keepout_yaml": write_keepout_mask(grid, out / "glass_mask.yaml"),
-             "keepout_image": out / "glass_mask.pgm",
-             "costmap_yaml": write_costmap(grid, costmap_config, out / "costmap.yaml"),
-             "costmap_image": out / "costmap.pgm"}
-    paths["npz"] = save_npz(grid, out / f"{stem}.npz", config_dict)
-    return paths
+    written = atomic_write_all(writes)
+    keys = ("map_image", "map_yaml", "keepout_image", "keepout_yaml", "costmap_image", "costmap_yaml", "npz")
+    return dict(zip(keys, written))
 
 
 # --- helpers ------------------------------------------------------------------------------------
@@ -378,7 +422,44 @@ def write_all(grid: GridMap, costmap_config: CostmapConfig, out_dir, stem: str =
 def atomic_write(path, write: Callable[[IO[bytes]], object]) -> Path:
     """Create ``path`` whole or not at all: ``write(file)`` fills a temp file beside it, which is
     flushed, fsynced and moved over ``path`` with ``os.replace``. Returns ``path``."""
-    path = Path(path)
+    return atomic_write_all([(Path(path), write)])[0]
+
+
+def atomic_write_all(writes: list[tuple[Path, Callable[[IO[bytes]], object]]]) -> list[Path]:
+    """:func:`atomic_write` for several files, staged: every temp file is written and fsynced
+    before the first rename, so a failure while making any of them (a full disk, a bad argument)
+    leaves all the targets as they were. The renames then follow in the order given, one after
+    another; each file is whole at every instant, and only a kill between two renames can leave
+    a mix of old and new files."""
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for path, write in writes:
+            path = Path(path)
+            staged.append((_write_temp(path, write), path))
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in staged:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        raise
+    for folder in dict.fromkeys(path.parent for _, path in staged):
+        fsync_path(folder)  # make the renames themselves durable where the OS allows
+    return [path for _, path in staged]
+
+
+def fsync_path(path) -> None:
+    """fsync a file or folder by name; silently nothing where the OS cannot (folders on Windows)."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _write_temp(path: Path, write: Callable[[IO[bytes]], object]) -> Path:
+    """A new temp file beside ``path`` filled by ``write``, flushed and fsynced."""
     while True:
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
         try:  # O_EXCL: never reuse someone's file; mode 0o666 lets the umask apply as for open()
@@ -391,18 +472,11 @@ def atomic_write(path, write: Callable[[IO[bytes]], object]) -> Path:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
-    with contextlib.suppress(OSError):  # make the rename itself durable where the OS allows
-        dir_fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    return path
+    return tmp
 
 
 def check_output_file(path, suffix: str, name: str) -> Path:
@@ -423,23 +497,34 @@ def write_json(path, data) -> Path:
 
 
 def _check_grid(grid: GridMap) -> None:
-    log_odds = np.asarray(grid.log_odds)
+    if not isinstance(grid, GridMap):
+        raise InputError(f"grid must be a glassnav GridMap, got {type(grid).__name__}")
+    for name in ("log_odds", "glass", "observed"):
+        if not isinstance(getattr(grid, name), np.ndarray):
+            raise InputError(f"grid.{name} must be a numpy array, got {type(getattr(grid, name)).__name__}")
+    log_odds = grid.log_odds
     if log_odds.ndim != 2 or 0 in log_odds.shape:
         raise InputError(f"grid.log_odds must be a non-empty 2D array, got shape {log_odds.shape}")
     for name in ("glass", "observed"):
-        shape = np.shape(getattr(grid, name))
+        shape = getattr(grid, name).shape
         if shape != log_odds.shape:
             raise InputError(f"grid.{name} has shape {shape}, expected {log_odds.shape}")
-    if np.asarray(grid.observed).dtype != np.bool_:
-        raise InputError(f"grid.observed must be bool, got {np.asarray(grid.observed).dtype}")
+    if grid.observed.dtype != np.bool_:
+        raise InputError(f"grid.observed must be bool, got {grid.observed.dtype}")
     for name in ("log_odds", "glass"):
-        if np.asarray(getattr(grid, name)).dtype.kind != "f":
+        if getattr(grid, name).dtype.kind != "f":
             raise InputError(f"grid.{name} must be a float array")
-    resolution = grid.resolution_m
-    if isinstance(resolution, bool) or not (isinstance(resolution, (int, float, np.floating))
-                                            and math.isfinite(resolution) and resolution > 0):
-        raise InputError(f"grid.resolution_m must be a positive number, got {resolution!r}")
-    origin = np.asarray(grid.origin_xy_m, dtype=np.float64)
+    for name in _NPZ_SCALARS:  # what load_npz asks of them, so every file written reads back
+        value = getattr(grid, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(value):
+            raise InputError(f"grid.{name} must be a finite number, got {value!r}")
+    if not grid.resolution_m > 0:
+        raise InputError(f"grid.resolution_m must be a positive number, got {grid.resolution_m!r}")
+    try:
+        origin = np.asarray(grid.origin_xy_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        origin = np.zeros(0)
     if origin.shape != (2,) or not np.isfinite(origin).all():
         raise InputError(f"grid.origin_xy_m must be 2 finite numbers, got {grid.origin_xy_m!r}")
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from glassnav.config import MAX_IMAGE_SIDE, CameraConfig, GlassnavConfig, RadarConfig
 from glassnav.errors import GlassnavError, InputError, SessionError
+from glassnav.exports import fsync_path
 from glassnav.geometry import check_rigid, matrix_to_quaternion, quaternion_to_matrix
 from glassnav.inputs import _check_size, check_rgb, check_stamp, is_uint16
 
@@ -513,19 +514,9 @@ class SessionWriter:
         if self._fd is None:
             return
         for path in self._unsynced:
-            with contextlib.suppress(OSError):
-                fd = os.open(path, os.O_RDONLY)
-                try:
-                    os.fsync(fd)
-                finally:
-                    os.close(fd)
+            fsync_path(path)
         for folder in {p.parent for p in self._unsynced} | {self.root}:
-            with contextlib.suppress(OSError):  # folders cannot be opened for fsync on every OS
-                fd = os.open(folder, os.O_RDONLY)
-                try:
-                    os.fsync(fd)
-                finally:
-                    os.close(fd)
+            fsync_path(folder)
         self._unsynced = []
         os.fsync(self._fd)
         os.close(self._fd)

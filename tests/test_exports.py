@@ -12,7 +12,7 @@ import yaml
 from glassnav import exports as ex
 from glassnav.config import CostmapConfig
 from glassnav.costmap import costmap_to_occupancy_values
-from glassnav.errors import InputError, MapFileError
+from glassnav.errors import ConfigError, InputError, MapFileError
 from glassnav.gridmap import GridMap
 
 
@@ -462,3 +462,72 @@ def test_write_all_and_load_map(tmp_path):
     again = ex.load_map(paths["npz"])
     assert isinstance(again, GridMap) and np.array_equal(again.log_odds, grid.log_odds)
     assert ex.read_npz_config(paths["npz"]) == {"glass": True}
+
+
+def test_atomic_write_all_renames_nothing_when_one_file_fails(tmp_path):
+    first, second = tmp_path / "a.pgm", tmp_path / "a.yaml"
+    first.write_bytes(b"old image")
+    second.write_bytes(b"old yaml")
+
+    def explode(f):
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(OSError):
+        ex.atomic_write_all([(first, lambda f: f.write(b"new image")), (second, explode)])
+    assert first.read_bytes() == b"old image" and second.read_bytes() == b"old yaml"
+    assert sorted(os.listdir(tmp_path)) == ["a.pgm", "a.yaml"]
+
+
+def test_write_all_with_a_bad_costmap_config_replaces_no_file(tmp_path):
+    grid = make_grid()
+    ex.write_all(grid, CostmapConfig(), tmp_path)
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    import dataclasses
+
+    moved = dataclasses.replace(grid, origin_xy_m=(5.0, 5.0), log_odds=np.full((5, 4), 3.0, np.float32))
+    with pytest.raises(ConfigError):
+        ex.write_all(moved, CostmapConfig(inscribed_radius_m=1.0, inflation_radius_m=0.5), tmp_path)
+    with pytest.raises(InputError, match="costmap_config"):
+        ex.write_all(moved, None, tmp_path)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_grid_checks_cover_what_load_npz_asks(tmp_path):
+    import dataclasses
+
+    grid = make_grid()
+    for field, value in [("glass_threshold", float("nan")), ("occupied_logodds", "0.6"),
+                         ("free_logodds", None), ("log_odds", [[0.0]]), ("origin_xy_m", "ab")]:
+        with pytest.raises(InputError, match=field):
+            ex.save_npz(dataclasses.replace(grid, **{field: value}), tmp_path / "m.npz")
+    for call in (lambda: ex.write_nav2_map(None, tmp_path / "m.yaml"),
+                 lambda: ex.save_npz(None, tmp_path / "m.npz"),
+                 lambda: ex.write_costmap(None, CostmapConfig(), tmp_path / "c.yaml")):
+        with pytest.raises(InputError, match="grid must be a glassnav GridMap"):
+            call()
+    assert os.listdir(tmp_path) == []
+    # an integer resolution is a number too, and the file it writes reads back
+    ex.save_npz(dataclasses.replace(grid, resolution_m=np.int64(1)), tmp_path / "m.npz")
+    assert ex.load_npz(tmp_path / "m.npz").resolution_m == 1.0
+
+
+def test_keepout_margin_marks_every_cell_centre_within_it(tmp_path):
+    glass = np.zeros((21, 21), np.float32)
+    glass[10, 10] = 2.0
+    grid = GridMap(log_odds=np.zeros((21, 21), np.float32), glass=glass, observed=np.ones((21, 21), bool),
+                   origin_xy_m=(0.0, 0.0), resolution_m=0.05, occupied_logodds=0.619, free_logodds=-1.409,
+                   glass_threshold=0.5)
+    rows, cols = np.mgrid[0:21, 0:21]
+    for margin_m in (0.0, 0.05, 0.22, 0.25):
+        ex.write_keepout_mask(grid, tmp_path / "k.yaml", margin_m=margin_m)
+        mask = ex.read_nav2_map(tmp_path / "k.yaml").occupancy == 100
+        within = np.hypot(rows - 10, cols - 10) * 0.05 <= margin_m + 1e-9
+        assert np.array_equal(mask, within), margin_m
+    assert int(within.sum()) == 81  # 0.25 m = 5 cells: the lattice points of a disc of radius 5
+    for bad in (-0.1, float("nan"), "0.2", True):
+        with pytest.raises(InputError, match="margin_m"):
+            ex.write_keepout_mask(grid, tmp_path / "k.yaml", margin_m=bad)
+    # write_all keeps the robot centre out of the inscribed radius around the glass
+    paths = ex.write_all(grid, CostmapConfig(inscribed_radius_m=0.1, inflation_radius_m=0.3), tmp_path / "all")
+    mask = ex.read_nav2_map(paths["keepout_yaml"]).occupancy == 100
+    assert np.array_equal(mask, np.hypot(rows - 10, cols - 10) <= 2.0 + 1e-9) and mask.sum() == 13
