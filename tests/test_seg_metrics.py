@@ -98,7 +98,10 @@ def test_batches_and_merged_states_equal_one_pass():
 
 def test_empty_accumulator_and_shape_check():
     m = SegMetrics().compute()
-    assert m["n_images"] == 0 and math.isnan(m["mae"])
+    assert m["n_images"] == 0 and m["tp"] == 0
+    # nothing measured: every metric NaN, not the perfect score empty pixel counts would give
+    for key in ("iou", "miou", "mae", "f1", "fbeta", "ber", "ber_x100", "precision", "recall"):
+        assert math.isnan(m[key]), key
     with pytest.raises(ValueError):
         SegMetrics().update(torch.zeros(1, 1, 4, 4), torch.zeros(1, 1, 4, 5))
 

@@ -7,6 +7,7 @@ manifest; the model: glassformer_b0_fast at 64 x 64, a few optimizer steps.
 import csv
 import itertools
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from glassnav.errors import InputError
+from glassnav.errors import ConfigError, InputError
 from glassnav.model.data import AugmentConfig, SegDataset, list_frames, normalise_rgb
 from glassnav.model.losses import BCELovaszLoss, jaccard_increments, lovasz_hinge, lovasz_hinge_flat
 from glassnav.model.seg_metrics import SegMetrics
@@ -387,13 +388,18 @@ def test_evaluate_by_what_the_prior_says(data_root, tmp_path):
     gt = cv2.imread(str(root / "test" / "gt_masks" / test[1].name), 0) > 0
     cv2.imwrite(str(test[1]), (~gt).astype(np.uint8) * 255)  # an echo all off the glass
     subsets = ("prior_on_glass", "false_prior", "no_prior", "false_prior:low_light", "no_prior:low_light")
-    report = ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=subsets)
+    report = ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=subsets, out=tmp_path / "ev")
     names = [p.name for p in test]
     assert ev.prior_category(np.zeros((2, 2)), np.ones((2, 2))) == "no_prior"
     assert names[0].startswith("frame_dark") and names[1].startswith("frame_daylight")
     assert report["frames"] == {"prior_on_glass": 2, "false_prior": 1, "no_prior": 1,
                                 "false_prior:low_light": 0, "no_prior:low_light": 1}
     assert report["metrics"]["false_prior"]["radar_overlay"]["tp"] == 0
+    # a subset without frames scores nothing (NaN), and results.json says null: strict JSON
+    empty = json.loads((tmp_path / "ev" / "results.json").read_text(),
+                       parse_constant=lambda c: pytest.fail(f"results.json holds {c}"))
+    assert empty["metrics"]["false_prior:low_light"]["radar_overlay"]["iou"] is None
+    assert math.isnan(report["metrics"]["false_prior:low_light"]["radar_overlay"]["f1"])
     with pytest.raises(Exception, match="unknown subset"):
         ev.evaluate(root, {"radar_overlay": "radar_overlay"}, splits=("false_prior:nowhere",))
 
@@ -437,3 +443,93 @@ def test_imagenet_encoder_files_start_any_variant(tmp_path, variant):
     state = model.state_dict()
     assert all(torch.equal(state[f"encoder.{k}"], v) for k, v in source.items())
     assert all(torch.equal(state[k], v) for k, v in decoder_before.items())
+
+
+# --- checkpoints, configs and manifests that cannot be used --------------------------------------------
+
+def test_a_failed_save_keeps_the_last_checkpoint_to_resume_from(data_root, tmp_path, monkeypatch):
+    from glassnav.model import train as tr
+
+    real_save, calls = torch.save, []
+
+    def save_then_die(obj, f, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:  # the second epoch's last.pt: half written, then the disk is gone
+            (f.write(b"torn") if hasattr(f, "write") else open(f, "wb").write(b"torn"))
+            raise OSError(28, "No space left on device")
+        return real_save(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(tr.torch, "save", save_then_die)
+    out = tmp_path / "run"
+    with pytest.raises(OSError):
+        tr.train(tiny_config(data_root, out))
+    monkeypatch.setattr(tr.torch, "save", real_save)
+    assert torch.load(out / "last.pt", weights_only=True)["step"] == 2  # the first epoch's, whole
+    result = tr.train(tiny_config(data_root, out, resume=True))
+    assert result["steps"] == 3
+
+
+def test_resume_from_an_unusable_last_pt_names_the_file(data_root, trained, tmp_path):
+    from glassnav.errors import CheckpointError
+    from glassnav.model.train import train
+
+    _, out = trained
+    other = tmp_path / "other"
+    shutil.copytree(out, other)
+    with pytest.raises(CheckpointError, match=r"last\.pt: saved by a run of another model \('glassformer_b0_fast'\)"):
+        train(tiny_config(data_root, other, resume=True, model="segformer_rgb_b0_fast"))
+    (other / "last.pt").write_bytes((other / "last.pt").read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match=r"last\.pt: not a readable training checkpoint"):
+        train(tiny_config(data_root, other, resume=True))
+
+
+def test_train_config_names_a_value_of_the_wrong_kind():
+    from glassnav.model.train import TrainConfig
+
+    base = {"data_root": "data"}
+    for field, value in [("epochs", "3"), ("lr", None), ("size_hw", 64), ("train_lighting", "dark"),
+                         ("batch_size", 2.5), ("warmup_iters", 1.5), ("resume", "yes"), ("num_workers", -1)]:
+        with pytest.raises(ConfigError, match=f"train.{field}"):
+            TrainConfig.from_dict(base | {field: value})
+    cfg = TrainConfig.from_dict(base | {"size_hw": [64, 96], "train_lighting": ["dark"]})
+    assert cfg.size_hw == (64, 96) and cfg.train_lighting == ("dark",)
+
+
+def test_a_malformed_manifest_is_named(data_root, tmp_path):
+    root = tmp_path / "data"
+    shutil.copytree(data_root, root)
+    good = json.loads((root / "manifest.json").read_text())
+    for manifest, what in [([], "expected a JSON object"), (good | {"frames": {}}, "'frames' must be a list"),
+                           (good | {"frames": [{"split": "test"}]}, r"frames\[0\].file must be a plain file name"),
+                           (good | {"frames": [{"split": "test", "file": 5}]}, "file must be a plain"),
+                           (good | {"frames": [{"split": "test", "file": "../x.png"}]}, "file must be a plain"),
+                           (good | {"frames": [{"split": 1, "file": "x.png"}]}, r"frames\[0\].split must be a string")]:
+        (root / "manifest.json").write_text(json.dumps(manifest))
+        with pytest.raises(InputError, match=what):
+            list_frames(root, "test")
+
+
+def _broadcast_worker(rank: int, port: int, out: str) -> None:
+    import torch.distributed as dist
+
+    from glassnav.model.train import _broadcast_buffers, _Dist
+
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=2)
+    bn = torch.nn.BatchNorm1d(3)
+    bn.running_mean.fill_(float(rank + 1))  # each rank's own last batch
+    _broadcast_buffers(bn, _Dist(rank=rank, world=2))
+    torch.save(bn.running_mean.clone(), f"{out}/rank{rank}.pt")
+    dist.destroy_process_group()
+
+
+def test_ranks_validate_with_rank_0s_batchnorm_statistics(tmp_path):
+    import socket
+
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_broadcast_worker, args=(port, str(tmp_path)), nprocs=2)
+    for rank in (0, 1):
+        assert torch.load(tmp_path / f"rank{rank}.pt", weights_only=True).tolist() == [1.0, 1.0, 1.0]

@@ -62,9 +62,30 @@ def read_manifest(root: str | os.PathLike) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
+        manifest = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise InputError(f"{path}: cannot read the manifest ({exc})") from None
+    check_manifest(manifest, path)
+    return manifest
+
+
+def check_manifest(manifest: Any, path: Path) -> None:
+    """InputError naming ``path`` unless ``manifest`` is an object whose ``frames`` (if any) is a list of
+    records, each with a plain ``file`` name in its split's folders and string ``split`` and ``lighting``."""
+    if not isinstance(manifest, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
+    frames = manifest.get("frames", [])
+    if not isinstance(frames, list):
+        raise InputError(f"{path}: 'frames' must be a list of frame records, got {type(frames).__name__}")
+    for i, record in enumerate(frames):
+        if not isinstance(record, dict):
+            raise InputError(f"{path}: frames[{i}] must be an object, got {record!r}")
+        name = record.get("file")
+        if not isinstance(name, str) or not name or "/" in name or "\\" in name or name in (".", ".."):
+            raise InputError(f"{path}: frames[{i}].file must be a plain file name, got {name!r}")
+        for key in ("split", "lighting"):
+            if key in record and not isinstance(record[key], str):
+                raise InputError(f"{path}: frames[{i}].{key} must be a string, got {record[key]!r}")
 
 
 def list_frames(root: str | os.PathLike, split: str, lighting: tuple[str, ...] | list[str] | None = None,

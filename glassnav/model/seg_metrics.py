@@ -119,10 +119,11 @@ class SegMetrics:
         """The metrics as floats (see the module docstring), plus the pixel counts and ``n_images``."""
         n = float(self._state[8])
         dataset = rates(self._state[:4], self.beta2)
+        # no image: every metric NaN (nothing was measured), not the 1.0 empty counts would give
+        rate = (lambda key: float(dataset[key])) if n else (lambda key: float("nan"))
         mean = (lambda i: float(self._state[i]) / n) if n else (lambda i: float("nan"))
         tp, fp, fn, tn = (int(v) for v in self._state[:4])
-        return {"iou": float(dataset["iou"]), "miou": mean(4), "mae": mean(5), "f1": float(dataset["f1"]),
-                "fbeta": mean(6), "ber": float(dataset["ber"]),
-                "ber_x100": 100.0 * mean(7) if n else float("nan"),
-                "precision": float(dataset["precision"]), "recall": float(dataset["recall"]),
+        return {"iou": rate("iou"), "miou": mean(4), "mae": mean(5), "f1": rate("f1"),
+                "fbeta": mean(6), "ber": rate("ber"), "ber_x100": 100.0 * mean(7),
+                "precision": rate("precision"), "recall": rate("recall"),
                 "tp": tp, "fp": fp, "fn": fn, "tn": tn, "n_images": int(n)}

@@ -37,7 +37,8 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Sampler
 
 from glassnav.config import non_negative_int, parse_size, read_mapping_file
-from glassnav.errors import ConfigError, GlassnavError, InputError
+from glassnav.errors import CheckpointError, ConfigError, GlassnavError, InputError
+from glassnav.exports import atomic_write
 from glassnav.model.data import AugmentConfig, SegDataset, manifest_summary
 from glassnav.model.losses import BCELovaszLoss
 from glassnav.model.seg_metrics import SegMetrics
@@ -78,6 +79,7 @@ class TrainConfig:
     progress: bool = True
 
     def validate(self) -> "TrainConfig":
+        self._check_types()
         if not self.data_root:
             raise ConfigError("train.data_root: a dataset folder is required")
         if self.epochs < 1 or self.batch_size < 1 or self.val_every < 1:
@@ -92,7 +94,41 @@ class TrainConfig:
             raise ConfigError(f"train.radar_drop_p must be in [0, 1], got {self.radar_drop_p}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"train.device: expected auto, cpu or cuda, got {self.device!r}")
+        if self.num_workers < 0 or self.threads < 0 or self.grad_clip < 0 or min(self.bce_weight, self.lovasz_weight) < 0:
+            raise ConfigError("train.num_workers, threads, grad_clip, bce_weight and lovasz_weight must be >= 0")
         return self
+
+    def _check_types(self) -> None:
+        """ConfigError naming the field whose value is of the wrong kind (a config file's "3" for 3)."""
+        def fail(name: str, expected: str) -> None:
+            raise ConfigError(f"train.{name}: expected {expected}, got {getattr(self, name)!r}")
+
+        def is_int(v) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        for name in ("epochs", "batch_size", "warmup_iters", "num_workers", "seed", "val_every", "threads"):
+            if not is_int(getattr(self, name)):
+                fail(name, "an integer")
+        if self.max_steps is not None and not is_int(self.max_steps):
+            fail("max_steps", "an integer or null")
+        for name in ("lr", "weight_decay", "poly_power", "bce_weight", "lovasz_weight", "grad_clip", "radar_drop_p"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                fail(name, "a finite number")
+        for name in ("resume", "augment", "progress"):
+            if not isinstance(getattr(self, name), bool):
+                fail(name, "true or false")
+        for name in ("data_root", "model", "out", "device"):
+            if not isinstance(getattr(self, name), str):
+                fail(name, "a string")
+        if self.init is not None and not isinstance(self.init, str):
+            fail("init", "a weights file path or null")
+        if self.size_hw is not None and not (isinstance(self.size_hw, (tuple, list)) and len(self.size_hw) == 2
+                                             and all(is_int(v) for v in self.size_hw)):
+            fail("size_hw", "[H, W], two integers, or null")
+        if self.train_lighting is not None and not (isinstance(self.train_lighting, (tuple, list))
+                                                    and all(isinstance(v, str) for v in self.train_lighting)):
+            fail("train_lighting", "a list of lighting names or null")
 
     def out_dir(self) -> Path:
         return Path(self.out or f"runs/{self.model}")
@@ -111,7 +147,7 @@ class TrainConfig:
             raise ConfigError(f"train: unknown field(s) {unknown}; known: {sorted(names)}")
         data = dict(data)
         for key in ("size_hw", "train_lighting"):
-            if data.get(key) is not None:
+            if isinstance(data.get(key), list):  # a string stays a string, and validate names it
                 data[key] = tuple(data[key])
         return cls(**data).validate()
 
@@ -331,10 +367,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     last_path = out / "last.pt"
     resumed = False
     if config.resume and last_path.is_file():
-        state = torch.load(last_path, map_location="cpu", weights_only=True)
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+        state = _load_last(last_path, model, optimizer, scheduler)
         start_epoch, step = int(state["epoch"]), int(state["step"])
         best_iou, best_epoch, best_val = float(state["best_val_iou"]), int(state["best_epoch"]), state["best_val"]
         if d.world == 1:
@@ -407,6 +440,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             shard = _ShardSampler(len(val_ds), d.rank, d.world)
             val_loader = DataLoader(val_ds, batch_size=config.batch_size, sampler=shard,
                                     num_workers=config.num_workers)
+            _broadcast_buffers(model, d)
             metrics = validate(model, val_loader, device)
             merged = SegMetrics()
             merged.add_state(_all_reduce(metrics.state(), d, device))
@@ -427,10 +461,12 @@ def train(config: TrainConfig) -> dict[str, Any]:
                 save_model(model, out / "best.safetensors", _card(model, config, size_hw, train_info))
             with open(out / "log.csv", "a", newline="") as f:
                 csv.writer(f).writerow([row[c] for c in LOG_COLUMNS])
-            torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                        "scheduler": scheduler.state_dict(), "epoch": epoch, "step": step,
-                        "best_val_iou": best_iou, "best_epoch": best_epoch, "best_val": best_val,
-                        "torch_rng": torch.get_rng_state(), "config": config.to_dict()}, last_path)
+            state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                     "scheduler": scheduler.state_dict(), "epoch": epoch, "step": step,
+                     "best_val_iou": best_iou, "best_epoch": best_epoch, "best_val": best_val,
+                     "torch_rng": torch.get_rng_state(), "config": config.to_dict()}
+            # whole or not at all: a kill while saving keeps the previous epoch's last.pt to resume from
+            atomic_write(last_path, lambda f: torch.save(state, f))
             log.info("epoch %d step %d loss %.4f val IoU %s", epoch, step, last_loss, row["val_iou"])
 
     info["samples_first_epoch"] = samples_first_epoch
@@ -442,6 +478,37 @@ def train(config: TrainConfig) -> dict[str, Any]:
     return {"best_val_iou": best_iou if best_iou >= 0 else None, "best_epoch": best_epoch, "best_val": best_val,
             "epochs": epoch, "steps": step, "final_loss": last_loss, "history": history, "out": str(out),
             "world_size": d.world}
+
+
+def _load_last(path: Path, model: nn.Module, optimizer, scheduler) -> dict[str, Any]:
+    """Restore a run from its ``last.pt`` (CheckpointError naming the file when it cannot be)."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a torn or foreign file: torch raises RuntimeError, UnpicklingError, ...
+        raise CheckpointError(f"{path}: not a readable training checkpoint ({type(exc).__name__}: {exc}); "
+                              f"train into another --out") from None
+    keys = ("model", "optimizer", "scheduler", "epoch", "step", "best_val_iou", "best_epoch", "best_val", "torch_rng")
+    missing = [k for k in keys if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: not a glassnav training checkpoint (no {', '.join(missing)})")
+    try:
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+    except (RuntimeError, ValueError, KeyError) as exc:
+        saved = state.get("config", {}).get("model") if isinstance(state.get("config"), dict) else None
+        raise CheckpointError(f"{path}: saved by a run of another model ({saved!r}) or settings, so "
+                              f"--resume cannot continue it with {type(model).__name__}: {exc}") from None
+    return state
+
+
+def _broadcast_buffers(model: nn.Module, d: _Dist) -> None:
+    """Rank 0's buffers (BatchNorm statistics) on every rank. DDP copies them at the start of each
+    forward pass, so after the last step each rank holds the statistics of its own last batch; the
+    model validated must be the one rank 0 saves."""
+    if d.world > 1:
+        for buffer in model.buffers():
+            dist.broadcast(buffer.data, src=0)
 
 
 def _floats(metrics: dict[str, Any]) -> dict[str, float | int]:
