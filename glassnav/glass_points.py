@@ -19,7 +19,8 @@ import numpy as np
 
 from glassnav.config import CameraConfig, GlassPointsConfig
 from glassnav.placement import framed_panes
-from glassnav.planes import EMPTY, GlassPoints, Plane, boresight_plane, fit_plane_ransac, pixel_rays, sees_through
+from glassnav.planes import (EMPTY, GlassPoints, Plane, behind_plane, boresight_plane, fit_plane_ransac, pixel_rays,
+                             sees_through)
 
 
 def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, reference: Plane,
@@ -111,11 +112,17 @@ def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, c
 
 def _tracked_at_range(planes: tuple[Plane, ...], camera_from_radar: np.ndarray, range_m: float,
                       config: GlassPointsConfig) -> Plane | None:
-    """The plane among ``planes`` that meets the radar boresight nearest d_r, within
-    ``plane_consistency_m``; None if none does."""
+    """The plane among ``planes`` (normals pointing away from the camera) that meets the radar
+    boresight nearest d_r, within ``plane_consistency_m``; None if none does. Only a plane in front of
+    the radar and facing it within ``max_tilt_deg``, as a fitted frame plane must, can be the pane
+    that echoed: a glass side wall or a pane behind the robot at the same distance is not."""
     origin, axis = camera_from_radar[:3, 3], camera_from_radar[:3, :3] @ np.array([0.0, 0.0, 1.0])
     best, best_err = None, config.plane_consistency_m
+    min_facing = math.cos(math.radians(config.max_tilt_deg))
     for plane in planes:
+        facing = float(plane.normal @ axis)
+        if facing < min_facing or plane.offset_m - float(plane.normal @ origin) <= 0:
+            continue
         err = _range_error(plane.normal, plane.offset_m, origin, axis, range_m)
         if err <= best_err:
             best, best_err = plane, err
@@ -178,8 +185,7 @@ def _radar_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, 
             return EMPTY
     elif not sees_through(seen, points[:, 2], config):
         return EMPTY
-    with np.errstate(invalid="ignore"):
-        behind = ~(seen > 0) | (seen >= points[:, 2] - config.see_through_margin_m)
+    behind = behind_plane(seen, points[:, 2], config)
     if not behind.any():
         return EMPTY
     return GlassPoints(points[behind].astype(np.float32), plane)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from glassnav.config import CameraConfig, GlassPointsConfig
-from glassnav.planes import GlassPoints, Plane, fit_line_ransac, pixel_rays, sees_through
+from glassnav.planes import GlassPoints, Plane, behind_plane, fit_line_ransac, pixel_rays, sees_through
 
 
 def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, config: GlassPointsConfig,
@@ -74,7 +74,8 @@ def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, co
         seen = dd[pv, pu][ok][keep]
         if not sees_through(seen, pane_points[:, 2], config, empty_passes=False):
             continue
-        panes.append(GlassPoints(pane_points.astype(np.float32), Plane(normal, float(offset), "framed")))
+        behind = behind_plane(seen, pane_points[:, 2], config)  # as at d_r: not a nearer object's pixels
+        panes.append(GlassPoints(pane_points[behind].astype(np.float32), Plane(normal, float(offset), "framed")))
     return panes
 
 

@@ -113,6 +113,13 @@ def sees_through(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPoints
     return float(past.mean()) >= config.min_see_through_share
 
 
+def behind_plane(depth_m: np.ndarray, plane_z_m: np.ndarray, config: GlassPointsConfig) -> np.ndarray:
+    """(N,) bool: pixels whose depth reads nothing or ends on or past the plane (within
+    ``see_through_margin_m``): glass. The others see a nearer object the mask spilled onto."""
+    with np.errstate(invalid="ignore"):
+        return ~(depth_m > 0) | (depth_m >= plane_z_m - config.see_through_margin_m)
+
+
 def fit_line_ransac(xy: np.ndarray, inlier_m: float, rng: np.random.Generator,
                     iterations: int = 64) -> tuple[np.ndarray, float, np.ndarray] | None:
     """RANSAC line fit of (N, 2) points, all hypotheses scored at once: (unit normal, offset, inliers)

@@ -55,9 +55,12 @@ class ScanExtractor:
         # Free stretch of each ray: the part inside the band. A ray to the floor leaves the band at
         # min_height before its endpoint; only that part says the band is empty. For points inside
         # the band the exit parameter is >= 1, so one formula covers every pixel.
+        # A level ray (oz == 0, one image row on a planar pose) stays at the camera's height: inside
+        # the band all the way when the camera is, else never.
         bound = np.where(oz > 0, np.float32(cfg.max_height_m), np.float32(cfg.min_height_m)) - np.float32(origin[2])
+        level_exit = np.float32(cfg.min_height_m <= origin[2] <= cfg.max_height_m)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            t_exit = np.clip(bound / oz, 0.0, 1.0)
+            t_exit = np.where(oz == 0, level_exit, np.clip(bound / oz, 0.0, 1.0))
         free = np.where(valid, range_xy * np.nan_to_num(t_exit, nan=1.0), np.float32(-1.0))
         free_row = np.argmax(free, axis=0)
         free_r = np.maximum(free[free_row, cols], 0.0)

@@ -141,7 +141,12 @@ class VoxelMap:
         ``amount`` (log-odds, default ``glass_release``), floored at 0: the hook for radar evidence that
         a pane is gone. Only allocated voxels change. Returns how many voxels were lowered."""
         pts = _points(points_world, "points_world")
-        amount = self.config.glass_release if amount is None else float(amount)
+        if amount is None:
+            amount = self.config.glass_release
+        elif isinstance(amount, bool) or not isinstance(amount, (int, float, np.integer, np.floating)) \
+                or not (math.isfinite(amount) and amount >= 0):
+            raise InputError(f"amount: expected a finite log-odds decrement >= 0 (or None), got {amount!r}")
+        amount = float(amount)
         if not len(pts) or not self._slots:
             return 0
         vox = np.unique(np.floor(pts / self.config.resolution_m).astype(np.int64), axis=0)

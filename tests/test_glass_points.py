@@ -273,3 +273,45 @@ def test_a_mask_spilling_onto_a_nearer_floor_keeps_the_pane_it_sees_through():
     depth[100:240] = 2.5
     depth[100:130] = 6.0
     assert len(glass_points(mask, depth, 2.5, CAM, np.eye(4), cfg).points_camera) == 0
+
+
+# A camera 1 m up looking along world +x (optical z forward, x right, y down).
+WORLD_FROM_CAMERA = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 1.0], [0, 0, 0, 1]], float)
+
+
+def test_framed_panes_drop_pixels_that_see_a_nearer_object():
+    """A pane turned 40 degrees in a wall 2.5 m away, seen through to 8 m, with a person 1 m away in
+    front of its left part: those pixels are the person, not glass (as on the d_r path)."""
+    yaw = math.radians(40)
+    normal = np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+    v, u = np.mgrid[0:CAM.height, 0:CAM.width]
+    rays = pixel_rays(CAM, u.ravel().astype(float), v.ravel().astype(float))
+    depth = (normal[2] * 2.5 / (rays @ normal)).reshape(CAM.height, CAM.width).astype(np.float32)
+    mask = _mask(150, 330, 120, 300)
+    depth[mask.astype(bool)] = 8.0
+    depth[150:330, 120:160] = 1.0
+    result = glass_points(mask, depth, None, CAM, np.eye(4), GlassPointsConfig(), WORLD_FROM_CAMERA, (0.15, 1.8))
+    assert result.plane.source == "framed"
+    u_of = result.points_camera[:, 0] / result.points_camera[:, 2] * CAM.fx + CAM.cx
+    assert u_of.min() == pytest.approx(160, abs=1e-3)  # none from the person's columns
+    assert len(result.points_camera) == (180 // 4) * (140 // 4)
+    assert result.points_camera @ normal == pytest.approx(normal[2] * 2.5, abs=1e-4)  # on the pane
+
+
+def test_a_tracked_pane_beside_or_behind_the_radar_is_not_the_echo():
+    """d_r = 1.5 m; glass side walls 1.5 m to the right and a pane 1.5 m behind are at that distance
+    too, but only a pane ahead, facing the radar, can be the one that echoed."""
+    from glassnav.planes import Plane
+
+    depth = np.full((CAM.height, CAM.width), 6.0, np.float32)
+    config = GlassPointsConfig(plane_fit=False)
+    side = Plane(np.array([1.0, 0.0, 0.0]), 1.5, "tracked")
+    behind = Plane(np.array([0.0, 0.0, -1.0]), 1.5, "tracked")
+    turned = Plane(np.array([math.sin(math.radians(20)), 0.0, math.cos(math.radians(20))]), 1.5, "tracked")
+    for tracked, source in [((side,), "boresight"), ((behind,), "boresight"), ((side, behind), "boresight"),
+                            ((side, turned), "tracked")]:
+        for box in ((180, 300, 260, 380), (180, 300, 520, 640)):  # the centre, the right of the image
+            result = glass_points(_mask(*box), depth, 1.5, CAM, np.eye(4), config, tracked_planes=tracked)
+            assert result.plane.source == source
+            assert len(result.points_camera) == 30 * 30
+            assert result.points_camera @ result.plane.normal == pytest.approx(1.5, abs=1e-4)

@@ -65,3 +65,19 @@ def test_obstacle_beyond_raytrace_range_clears_but_does_not_mark():
     scan = ScanExtractor(CAM, cfg).extract(_wall_depth(4.0), BASE_FROM_CAMERA)
     assert not scan.hit.any()
     assert np.hypot(*scan.end_xy_m.T).max() == pytest.approx(3.0, abs=1e-6)
+
+
+def test_the_level_row_clears_out_to_the_raytrace_range():
+    """Row cy of a level camera has ray height 0 exactly: it stays in the band all the way."""
+    cfg = GridConfig()
+    depth = np.zeros((CAM.height, CAM.width), np.float32)
+    row = int(CAM.cy)
+    assert row == CAM.cy  # the default camera's principal point lies on a pixel row
+    depth[row] = 5.5  # beyond the obstacle range: a free ray, no hit
+    scan = ScanExtractor(CAM, cfg).extract(depth, BASE_FROM_CAMERA)
+    assert len(scan.end_xy_m) == CAM.width // 2 and not scan.hit.any()
+    assert np.hypot(*(scan.end_xy_m - scan.sensor_xy_m).T).min() == pytest.approx(cfg.raytrace_max_range_m)
+    # a camera above the band sees none of its level row as free band
+    high = from_xy_yaw(0.0, 0.0, 0.0) @ BASE_FROM_CAMERA
+    high[2, 3] = cfg.max_height_m + 0.5
+    assert len(ScanExtractor(CAM, cfg).extract(depth, high).end_xy_m) == 0

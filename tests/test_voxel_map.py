@@ -65,6 +65,10 @@ def test_release_lets_rays_clear_the_pane_again():
     m.integrate(WALL, ORIGIN)
     lo, glass, _ = m.query(at(2.05, 0.05, 0.05))
     assert glass[0] == pytest.approx(0.4, abs=1e-5) and lo[0] == pytest.approx(-0.41)
+    for bad in (float("nan"), -100.0, float("inf"), "0.6", True):
+        with pytest.raises(InputError, match="amount"):
+            m.release(PANE, amount=bad)
+    assert m.query(at(2.05, 0.05, 0.05))[1][0] == pytest.approx(0.4, abs=1e-5)  # unchanged
 
 
 def test_rays_beyond_max_range_clear_but_do_not_mark():
