@@ -179,8 +179,10 @@ def _load_config(path: str | None):
 
 
 def _replay(args) -> int:
-    from glassnav.replay import replay
+    from glassnav.replay import check_not_an_output, replay
 
+    if args.config and args.out:  # before anything is read or written: a replay never writes over its input
+        check_not_an_output(args.out, args.config, "--config")
     config = _load_config(args.config)
     if args.model:
         config = dataclasses.replace(config, model=dataclasses.replace(config.model, path=args.model))

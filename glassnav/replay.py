@@ -29,6 +29,10 @@ from glassnav.state import read_extra
 log = logging.getLogger("glassnav")
 
 CHECKPOINT = "checkpoint.npz"
+#: Every file a replay may write into its output folder (write_outputs, GlassCostmap.export and
+#: exports.write_all with its default stem "map", the checkpoint): an input there would be written over.
+OUTPUT_NAMES = ("config.json", "summary.json", CHECKPOINT, "map.yaml", "map.pgm", "map.npz", "glass_mask.yaml",
+                "glass_mask.pgm", "costmap.yaml", "costmap.pgm", "voxels.ply", "voxels.bt")
 
 
 @dataclass
@@ -55,7 +59,8 @@ class ReplaySummary:
 
 def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: GlassnavConfig | None = None,
            no_glass: bool = False, strict: bool = False, progress: bool = True, visualizer=None,
-           checkpoint_every: int = 0, resume: bool = False) -> ReplaySummary:
+           checkpoint_every: int = 0, resume: bool = False, config_path: str | os.PathLike | None = None
+           ) -> ReplaySummary:
     """Replay every frame of a recording through :class:`GlassCostmap` and write the results.
 
     A frame that cannot be read or is rejected by ``update`` is skipped and counted (``strict``
@@ -64,8 +69,15 @@ def replay(session_path: str | os.PathLike, out_dir: str | os.PathLike, config: 
     to ``OUT/checkpoint.npz`` every N frames (and when stopped early); ``resume`` continues from it,
     giving the same map as an uninterrupted run. ``visualizer`` (glassnav.viz) is handed to the
     costmap, which logs every frame to it with the depth-only map of the same frames beside it.
+    ``config_path``: the file ``config`` was read from (``--config``); like a ROS 2 bag's calibration
+    file, it is refused when the replay would write over it (:func:`check_not_an_output`).
     """
+    if config_path is not None:
+        check_not_an_output(out_dir, config_path, "--config")
     session = session_path if hasattr(session_path, "frames") else open_recording(session_path)
+    calibration = getattr(getattr(session, "options", None), "calibration", None)  # a bag's --calibration
+    if calibration is not None:
+        check_not_an_output(out_dir, calibration, "--calibration")
     config = session.apply_to(config or GlassnavConfig())
     if no_glass:
         config = dataclasses.replace(config, glass=False)
@@ -136,6 +148,18 @@ def check_outside_recording(recording, path, name: str) -> None:
     if folder is not None and (target == folder or folder in target.parents):
         raise InputError(f"{name} {path}: inside the recording {folder}; write elsewhere (a replay never writes "
                          f"into a recording)")
+
+
+def check_not_an_output(out_dir, path, name: str) -> None:
+    """Refuse an input file ``path`` (a --config or --calibration file) that a replay into ``out_dir``
+    would write over: one of :data:`OUTPUT_NAMES` in that folder, directly or through a symbolic link."""
+    out = Path(out_dir).resolve()
+    given = Path(path)
+    entries = {given.parent.resolve() / given.name, given.resolve()}  # the name given, and what it links to
+    for output in OUTPUT_NAMES:
+        if out / output in entries:
+            raise InputError(f"{name} {path}: the replay into --out {out_dir} writes {out / output} over it; "
+                             f"keep the file outside the output folder, or give --out another folder")
 
 
 def _resume_state(costmap: GlassCostmap, checkpoint: Path, recording: dict) -> dict:

@@ -3,6 +3,7 @@ it starts: a usage error or a ``glassnav: error:`` naming the input, exit code 2
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -168,3 +169,60 @@ def test_replay_never_writes_into_a_bag_folder_given_its_storage_file(tmp_path):
     with pytest.raises(InputError, match="inside the recording"):
         replay(storage, folder, progress=False)
     assert _files(Path(folder)) == before
+
+
+USER_CONFIG = '{"grid": {"resolution_m": 0.1}}\n'
+
+
+@pytest.mark.parametrize("name", ["config.json", "summary.json", "map.yaml", "costmap.yaml", "glass_mask.yaml"])
+def test_replay_refuses_a_config_file_it_would_write_over_before_any_work(tmp_path, name):
+    from glassnav.config import GlassnavConfig
+    from glassnav.errors import InputError
+    from glassnav.replay import replay
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / name).write_text(USER_CONFIG)
+    (tmp_path / "link.json").symlink_to(out / name)  # a link to the file replay would replace
+    for given in (out / name, tmp_path / "out" / ".." / "out" / name, tmp_path / "link.json"):
+        with pytest.raises(InputError) as info:  # before the recording is opened: it does not exist
+            replay(tmp_path / "nosuch", out, config=GlassnavConfig.from_file(given), config_path=given,
+                   progress=False)
+        assert str(info.value).startswith(f"--config {given}: the replay into --out {out} writes "
+                                          f"{out.resolve() / name} over it")
+    assert _files(out) == {Path(name): USER_CONFIG.encode()}
+
+
+def test_replay_refuses_a_bag_calibration_file_it_would_write_over(tmp_path, capsys):
+    from tests.test_rosbag import standard_bag
+
+    bag = standard_bag(2).write(tmp_path / "bag")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "config.json").write_text('{"radar": {"profile": 3}}\n')
+    assert main(["-q", "replay", str(bag), "--out", str(out), "--calibration", str(out / "config.json"),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--calibration {out / 'config.json'}: the replay into --out {out} writes" in err
+    assert _files(out) == {Path("config.json"): b'{"radar": {"profile": 3}}\n'}
+
+
+def test_glassnav_replay_never_writes_over_its_config(session, tmp_path, capsys):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "config.json").write_text(USER_CONFIG)
+    assert main(["-q", "replay", str(session), "--out", str(out), "--config", str(out / "config.json"),
+                 "--model", "none", "--no-progress"]) == 2
+    assert "--config" in capsys.readouterr().err and _files(out) == {Path("config.json"): USER_CONFIG.encode()}
+
+
+def test_replay_output_names_hold_every_file_a_replay_writes(session, tmp_path):
+    from glassnav.config import GlassnavConfig, ModelConfig
+    from glassnav.replay import OUTPUT_NAMES, replay
+
+    config = GlassnavConfig(model=ModelConfig(path="none"), maps="both")
+    for maps in ("both", "3d"):
+        out = tmp_path / maps
+        replay(session, out, config=dataclasses.replace(config, maps=maps), progress=False, checkpoint_every=1)
+        written = {p.name for p in out.iterdir()}
+        assert {"config.json", "summary.json", "checkpoint.npz"} <= written <= set(OUTPUT_NAMES)

@@ -288,6 +288,58 @@ def test_calibration_file_overrides_the_bag(tmp_path):
         open_rosbag(tmp_path / "bag", calibration=cal)
 
 
+@pytest.mark.parametrize("value", [0, -0.0025])
+def test_a_calibration_step_length_that_is_not_positive_is_named(tmp_path, value):
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"radar": {"base_step_length_m": value}}))
+    with pytest.raises(SessionError, match=rf"cal.json, field 'radar.base_step_length_m': expected a positive "
+                                           rf"number, got {value}"):
+        open_rosbag(standard_bag(2).write(tmp_path / "bag"), calibration=cal)
+
+
+def _replace(bag, topic, i, msg):
+    """Put ``msg`` in place of the i-th message on ``topic``, at the same bag time."""
+    k = bag.on(topic)[i]
+    bag.messages[k] = (topic, msg.__msgtype__, bag.messages[k][2], TS.serialize_cdr(msg, msg.__msgtype__))
+
+
+def _cloud_x_twice(stamp_ns):
+    """A range profile whose x PointField has count 2: two distances per point."""
+    PF = T["sensor_msgs/msg/PointField"]
+    points = np.zeros(N, dtype=[("x", "<f4", (2,)), ("amplitude", "<f4")])
+    points["x"] = radar_distances_m()[:, None]
+    points["amplitude"] = 1.0
+    return T["sensor_msgs/msg/PointCloud2"](
+        header=header(stamp_ns, "radar_link"), height=1, width=N,
+        fields=[PF(name="x", offset=0, datatype=PF.FLOAT32, count=2),
+                PF(name="amplitude", offset=8, datatype=PF.FLOAT32, count=1)],
+        is_bigendian=False, point_step=12, row_step=12 * N, data=points.view(np.uint8), is_dense=True)
+
+
+@pytest.mark.parametrize("case", ["nan", "inf", "x-count-2"])
+def test_a_first_profile_without_one_finite_distance_per_point_is_named(tmp_path, case):
+    bag = standard_bag(2)
+    if case == "x-count-2":
+        msg, got = _cloud_x_twice(stamp(0) - 5_000_000), "its x field holds 2 values per point"
+    else:
+        distances_m = radar_distances_m().copy()
+        distances_m[3] = float(case)
+        msg, got = cloud_msg(stamp(0) - 5_000_000, distances_m, content(0)[2]), "its x holds NaN or inf"
+    _replace(bag, TOPICS.radar, 0, msg)
+    path = bag.write(tmp_path / "bag")
+    with pytest.raises(SessionError) as info:
+        open_rosbag(path)
+    assert str(info.value) == (f"{path}: {TOPICS.radar}: the first profile's x must be one finite distance (m) "
+                               f"per point; {got}")
+
+
+@pytest.mark.parametrize("name", ["tolerance_ms", "pose_tolerance_ms", "base_step_length_m"])
+def test_infinite_tolerances_are_config_errors(tmp_path, name):
+    path = standard_bag(2).write(tmp_path / "bag")
+    with pytest.raises(ConfigError, match=f"{name} must be a finite, positive number, got inf"):
+        open_rosbag(path, **{name: math.inf})
+
+
 def test_missing_topics_and_extrinsics_are_named(tmp_path):
     bag = standard_bag()
     bag.drop(TOPICS.radar)
@@ -359,6 +411,59 @@ def test_poses_from_tf_are_interpolated_and_missing_ones_skipped(tmp_path):
     assert isinstance(kept[4], Frame) and kept[4].world_from_base is None
 
 
+@pytest.mark.parametrize("bad", ["nan-position", "inf-position", "non-unit-quaternion"])
+def test_an_odometry_message_that_is_not_a_pose_is_dropped_and_interpolated_over(tmp_path, bad):
+    bag = standard_bag(3)
+    pose = list(content(1)[3])
+    pose[{"nan-position": 0, "inf-position": 2, "non-unit-quaternion": 6}[bad]] = {
+        "nan-position": math.nan, "inf-position": math.inf, "non-unit-quaternion": 2.0}[bad]
+    _replace(bag, TOPICS.odom, 1, odom_msg(stamp(1), *pose))
+    rec = open_rosbag(bag.write(tmp_path / "bag"))
+    frames = read_all(rec)
+    assert [type(f) for f in frames] == [Frame] * 3 and rec.stats()["unreadable"] == {TOPICS.odom: 1}
+    halfway = pose_matrix(0.1, -0.05, 0.0, 0.0, 0.0, math.sin(0.1), math.cos(0.1))  # between frames 0 and 2
+    np.testing.assert_allclose(frames[1].world_from_base, halfway, atol=1e-12)
+
+
+def _tf_poses_bag(bad_link):
+    """Poses from /tf only, each message also carrying a base_link -> wheel link. Message 1 holds
+    ``bad_link`` after an odom -> base_link 0.4 m off the line through messages 0 and 2, so a frame 1
+    at that pose tells a message kept in part from one dropped whole (a pose interpolated over it)."""
+    bag = standard_bag(3)
+    bag.drop(TOPICS.odom)
+    for i in range(3):
+        yaw = 0.2 * i
+        links = [("odom", "base_link", (0.1 * i + 0.4 * (i == 1), 0.0, 0.0), (0.0, 0.0, math.sin(yaw / 2),
+                                                                             math.cos(yaw / 2))),
+                 bad_link if i == 1 else ("base_link", "wheel", (0.0, 0.1, 0.0), (0.0, 0.0, 0.0, 1.0))]
+        bag.add(TOPICS.tf, tf_msg(links, stamp(i)))
+    return bag
+
+
+@pytest.mark.parametrize("bad_link", [("base_link", "wheel", (0.0, math.nan, 0.0), (0.0, 0.0, 0.0, 1.0)),
+                                      ("base_link", "wheel", (0.0, 0.1, 0.0), (0.0, 0.0, 0.0, 3.0))],
+                         ids=["nan-translation", "non-unit-quaternion"])
+def test_a_tf_message_with_a_transform_that_is_not_rigid_is_dropped_whole(tmp_path, bad_link):
+    rec = open_rosbag(_tf_poses_bag(bad_link).write(tmp_path / "bag"), pose_source="tf")
+    frames = read_all(rec)
+    assert [type(f) for f in frames] == [Frame] * 3 and rec.stats()["unreadable"] == {TOPICS.tf: 1}
+    np.testing.assert_allclose(frames[1].world_from_base,
+                               pose_matrix(0.1, 0.0, 0.0, 0.0, 0.0, math.sin(0.1), math.cos(0.1)), atol=1e-12)
+
+
+@pytest.mark.parametrize("translation_m", [(math.nan, -0.05, 0.02), (0.01, math.inf, 0.02)])
+def test_a_tf_static_transform_that_is_not_rigid_fails_the_bag_naming_the_frames(tmp_path, translation_m):
+    bag = standard_bag(2)
+    bag.drop(TOPICS.tf_static)
+    links = [*STATIC_TF[:3], ("camera_link", "radar_link", translation_m, OPTICAL_Q)]
+    bag.add(TOPICS.tf_static, tf_msg(links))
+    path = bag.write(tmp_path / "bag")
+    with pytest.raises(SessionError) as info:
+        open_rosbag(path)
+    assert str(info.value) == (f"{path}: {TOPICS.tf_static}: the transform camera_link -> radar_link is not rigid: "
+                               f"translation {list(translation_m)} m: expected finite coordinates")
+
+
 def test_odometry_of_another_child_frame_is_composed(tmp_path):
     bag = standard_bag(1)
     bag.drop(TOPICS.odom)
@@ -403,6 +508,17 @@ def test_alignment_of_the_same_camera_is_the_identity_and_upsampling_leaves_no_h
     small = depth[::2, ::2]
     upsampled = np.kron(small, np.ones((2, 2), np.uint16))
     assert np.array_equal(align_depth_to_colour(small, half, np.eye(4), colour), upsampled)
+
+
+def test_a_depth_camera_info_of_no_calibration_is_refused(tmp_path):
+    bag = raw_depth_bag(with_info=False)
+    bag.add(TOPICS.depth_info, info_msg(stamp(0), W, H, 0.0, 0.0, 0.0, 0.0, "camera_depth_optical_frame"))  # K zeros
+    path = bag.write(tmp_path / "bag")
+    with pytest.raises(SessionError) as info:
+        open_rosbag(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: ") and f"{TOPICS.depth_raw} cannot be aligned here: the camera_info on " \
+        f"{TOPICS.depth_info} is not a calibrated camera's (camera.fx must be positive, got 0.0)" in message
 
 
 def test_raw_depth_that_cannot_be_aligned_is_refused(tmp_path):

@@ -44,6 +44,10 @@ POSE_SOURCES = ("auto", "odom", "tf", "none")
 MISSING_POSE = ("skip", "keep_last")
 RADAR_GRID_ATOL_M = 1e-4  # distances are float32: 0.1 mm is far above their rounding, far below a step
 CALIBRATION_KEYS = ("camera", "radar", "base_from_camera", "camera_from_radar")
+# Calibration fields that are sizes, focal lengths, scales or steps: 0 or less is never a calibration
+# (and base_step_length_m divides the first profile's distances).
+CALIBRATION_POSITIVE = ("width", "height", "fx", "fy", "depth_scale_m", "num_points", "step_length",
+                        "base_step_length_m", "sweeps_per_frame", "prf_hz", "beamwidth_deg")
 _MSGTYPES = {"colour": "sensor_msgs/msg/Image", "depth": "sensor_msgs/msg/Image",
              "depth_raw": "sensor_msgs/msg/Image", "colour_info": "sensor_msgs/msg/CameraInfo",
              "depth_info": "sensor_msgs/msg/CameraInfo", "radar": "sensor_msgs/msg/PointCloud2",
@@ -92,8 +96,8 @@ class RosbagOptions:
             raise ConfigError(f"missing_pose must be one of {', '.join(MISSING_POSE)}, got {self.missing_pose!r}")
         for name in ("tolerance_ms", "pose_tolerance_ms", "base_step_length_m"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ConfigError(f"{name} must be a positive number, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+                raise ConfigError(f"{name} must be a finite, positive number, got {value!r}")
         return self
 
 
@@ -364,6 +368,11 @@ class RosbagRecording:
         if distances_m is None:
             raise SessionError(f"no readable PointCloud2 with fields x and amplitude on {topic}",
                                path=str(self.path))
+        if distances_m.ndim != 1 or not np.all(np.isfinite(distances_m)):
+            got = (f"its x field holds {int(np.prod(distances_m.shape[1:]))} values per point"
+                   if distances_m.ndim != 1 else "its x holds NaN or inf")
+            raise SessionError(f"{topic}: the first profile's x must be one finite distance (m) per point; "
+                               f"{got}", path=str(self.path))
         if distances_m.size < 2:
             raise SessionError(f"{topic}: a profile of {distances_m.size} point(s) gives no step length",
                                path=str(self.path))
@@ -418,6 +427,10 @@ class RosbagRecording:
         else:
             depth_fields = _intrinsics(scan.depth_info)
             self._depth_camera = CameraConfig(**depth_fields, depth_scale_m=self.camera.depth_scale_m)
+            try:  # as the colour camera_info: a K of zeros (an uncalibrated driver) would align no pixel
+                self._depth_camera.validate()
+            except GlassnavError as exc:
+                problems.append(f"the camera_info on {topics.depth_info} is not a calibrated camera's ({exc})")
             depth_frame = scan.depth_info.header.frame_id.lstrip("/") or opts.depth_frame
             self._colour_from_depth, why = scan.tree.lookup(opts.camera_frame, depth_frame)
             if self._colour_from_depth is None:
@@ -535,18 +548,33 @@ class _Scan:
             elif topic == self.topics.depth_info and self.depth_info is None:
                 self.depth_info = msg
             elif topic == self.topics.odom:
-                p, q = msg.pose.pose.position, msg.pose.pose.orientation
-                pose = pose_matrix(p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+                pose = _rigid(msg.pose.pose.position, msg.pose.pose.orientation, "position")
                 self.odom.append((_stamp_ns(msg.header.stamp), msg.child_frame_id.lstrip("/"), pose))
             elif topic in (self.topics.tf, self.topics.tf_static):
-                for t in msg.transforms:
-                    tr, q = t.transform.translation, t.transform.rotation
-                    pose = pose_matrix(tr.x, tr.y, tr.z, q.x, q.y, q.z, q.w)
-                    self.tree.add(t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/"), pose,
-                                  None if topic == self.topics.tf_static else _stamp_ns(t.header.stamp))
-        except (ValueError, GlassnavError) as exc:  # undecodable, or a quaternion that is not unit length
+                self._add_transforms(topic, msg)
+        except SessionError:  # a /tf_static transform that is not rigid: the bag's extrinsics are wrong
+            raise
+        except (ValueError, GlassnavError) as exc:  # undecodable, a NaN or inf coordinate, a non-unit quaternion
             self.unreadable[topic] += 1
             log.warning("%s: %s: skipping a message: %s", self.recording.path, topic, exc)
+
+    def _add_transforms(self, topic: str, msg) -> None:
+        """All the transforms of one TFMessage or none: one that is not rigid drops the message from
+        /tf (ValueError) and fails the bag on /tf_static (SessionError naming the frames)."""
+        static = topic == self.topics.tf_static
+        links = []
+        for t in msg.transforms:
+            parent, child = t.header.frame_id.lstrip("/"), t.child_frame_id.lstrip("/")
+            try:
+                pose = _rigid(t.transform.translation, t.transform.rotation, "translation")
+            except (ValueError, GlassnavError) as exc:
+                if static:
+                    raise SessionError(f"{topic}: the transform {parent} -> {child} is not rigid: {exc}",
+                                       path=str(self.recording.path)) from None
+                raise ValueError(f"the transform {parent} -> {child}: {exc}") from None
+            links.append((parent, child, pose, None if static else _stamp_ns(t.header.stamp)))
+        for link in links:
+            self.tree.add(*link)
 
     def stamps(self, topic: str) -> np.ndarray:
         """(n, 2) int64: header stamp (ns) and ordinal of every readable message on ``topic``."""
@@ -568,6 +596,15 @@ class _Scan:
             series.add(stamp_ns, pose)
         series.finish()
         return series, child_from_base
+
+
+def _rigid(translation, rotation, what: str) -> np.ndarray:
+    """The 4x4 of a geometry_msgs Point / Vector3 (metres) and Quaternion: ValueError naming ``what``
+    for a NaN or inf coordinate, InputError (from pose_matrix) for a quaternion not of unit length."""
+    xyz_m = (translation.x, translation.y, translation.z)
+    if not all(math.isfinite(v) for v in xyz_m):
+        raise ValueError(f"{what} {list(xyz_m)} m: expected finite coordinates")
+    return pose_matrix(*xyz_m, rotation.x, rotation.y, rotation.z, rotation.w)
 
 
 # ---- calibration file ------------------------------------------------------------------------------
@@ -619,8 +656,10 @@ def _calibration_section(section: Any, name: str, cls: type, known: tuple, path:
             raise SessionError(f"unknown field; known: {', '.join(known)}", path=str(path), field=f"{name}.{key}")
         want_int = types[key] in (int, "int")
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        if not ok or (want_int and value != int(value)):
-            raise SessionError(f"expected {'an integer' if want_int else 'a number'}, got {value!r}",
+        positive = key in CALIBRATION_POSITIVE
+        if not ok or (want_int and value != int(value)) or (positive and not value > 0):
+            raise SessionError(f"expected {'a positive ' if positive else 'an ' if want_int else 'a '}"
+                               f"{'integer' if want_int else 'number'}, got {value!r}",
                                path=str(path), field=f"{name}.{key}")
         out[key] = int(value) if want_int else float(value)
     return out
