@@ -11,8 +11,9 @@ the surface the camera sees at d_r are dropped; glassnav.prior), ``off`` without
 default as the dataset's manifest says (off for a manifest written before the setting existed).
 
 ``--rebuild OUT --tau T`` instead writes a copy of the dataset whose radar masks are rebuilt at
-tau = T (and ``--surface-step``) from the stored depth and d_r (images, ground truth and depth are
-linked, not copied), to train and evaluate on another prior without rendering again.
+tau = T (and ``--surface-step``) from the stored depth and d_r, with each scene's own camera, radar
+and mounting where it has them as the dataset did (images, ground truth and depth are linked, not
+copied), to train and evaluate on another prior without rendering again.
 
     python examples/prior_quality.py DATA --taus 0.1,0.3,0.5,0.8,1.2
     python examples/prior_quality.py DATA --taus 0.8 --surface-step 0.1
@@ -25,12 +26,14 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from glassnav.config import CameraConfig, GlassnavConfig
+from glassnav.errors import GlassnavError
 from glassnav.model.data import read_manifest
 from glassnav.prior import prior_range
 from glassnav.radar import detect
@@ -99,15 +102,21 @@ def rebuild(src: Path, dst: Path, manifest: dict, config: GlassnavConfig, tau_m:
     if dst.exists():
         raise SystemExit(f"{dst}: exists; choose a new folder")
     prior_config = dataclasses.replace(config.prior, tau_m=tau_m)
-    camera = CameraConfig(**manifest["camera"])
-    camera_from_radar = np.asarray(config.camera_from_radar, float)
     for split in {f["split"] for f in manifest["frames"]}:
         (dst / split / "radar_mask").mkdir(parents=True)
         for sub in ("images", "gt_masks", "depth"):
             os.symlink((src / split / sub).resolve(), dst / split / sub)
+    rigs: dict[tuple[str, tuple[int, int]], Rig] = {}
     for f in manifest["frames"]:
         depth = cv2.imread(str(src / f["split"] / "depth" / f["file"]), cv2.IMREAD_UNCHANGED)
-        prior = stored_prior(depth, f["range_m"], camera, camera_from_radar, prior_config, config.radar.beamwidth_deg)
+        # A scene may carry its own camera, radar and mounting; the dataset built its masks with them
+        # (Rig.for_scene, the config's where the scene has none), at the size its depth is stored at.
+        key = (f["scene"], (depth.shape[1], depth.shape[0]))
+        if key not in rigs:
+            rigs[key] = _scene_rig(f["scene"], key[1], manifest, config)
+        rig = rigs[key]
+        prior = stored_prior(depth, f["range_m"], rig.camera, rig.camera_from_radar, prior_config,
+                             rig.radar.beamwidth_deg)
         cv2.imwrite(str(dst / f["split"] / "radar_mask" / f["file"]), prior.astype(np.uint8) * 255)
     manifest = json.loads(json.dumps(manifest))
     manifest["config"]["prior"]["tau_m"] = tau_m
@@ -115,6 +124,18 @@ def rebuild(src: Path, dst: Path, manifest: dict, config: GlassnavConfig, tau_m:
     (dst / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
     print(f"wrote {dst}: {len(manifest['frames'])} radar masks at tau {tau_m:g} m, "
           f"surface_step_rel {config.prior.surface_step_rel}")
+
+
+def _scene_rig(name: str, size: tuple[int, int], manifest: dict, config: GlassnavConfig) -> Rig:
+    """The camera, radar and mounting the dataset rendered scene ``name`` with, at ``size``."""
+    try:
+        scene = library.resolve(name)
+    except GlassnavError as exc:  # a scene file's name that is not found from here: its own sensors are unknown
+        print(f"scene {name!r}: {exc}; its masks use the manifest's camera and the config's radar and "
+              f"camera_from_radar", file=sys.stderr)
+        return Rig(CameraConfig(**manifest["camera"]), config.radar, np.asarray(config.base_from_camera, float),
+                   np.asarray(config.camera_from_radar, float))
+    return Rig.for_scene(scene, size, defaults=config)
 
 
 if __name__ == "__main__":

@@ -145,7 +145,14 @@ class PeakConfig:
             raise ConfigError(f"peaks.method must be 'robust' or 'argmax', got {self.method!r}")
         if self.threshold not in ("cfar", "noise"):
             raise ConfigError(f"peaks.threshold must be 'cfar' or 'noise', got {self.threshold!r}")
-        _positive(self, "noise_factor", "cfar_factor", "cfar_window_m", "max_peaks")
+        _finite(self, "peaks")
+        _integers(self, "max_peaks", section="peaks")
+        _positive(self, "noise_factor", "cfar_factor", "cfar_window_m", "max_peaks", section="peaks")
+        if not self.cfar_guard_m >= 0:  # a negative guard puts the tested bin in its own background window
+            raise ConfigError(f"peaks.cfar_guard_m must be >= 0, got {self.cfar_guard_m!r}")
+        if self.max_range_m is not None and not self.max_range_m > self.min_range_m:
+            raise ConfigError(f"peaks.max_range_m must be None or greater than peaks.min_range_m "
+                              f"({self.min_range_m!r}), got {self.max_range_m!r}")
 
 
 @dataclass
@@ -174,8 +181,16 @@ class PriorConfig:
             raise ConfigError(f"prior.mode must be 'extrinsic' or 'paper', got {self.mode!r}")
         if self.range_select not in ("nearest", "strongest"):
             raise ConfigError(f"prior.range_select must be 'nearest' or 'strongest', got {self.range_select!r}")
-        if self.tau_m < 0 or self.kernel_px < 1:
-            raise ConfigError("prior.tau_m must be >= 0 and prior.kernel_px >= 1")
+        _finite(self, "prior")
+        if not self.tau_m >= 0:
+            raise ConfigError(f"prior.tau_m must be >= 0, got {self.tau_m!r}")
+        # OpenCV's opening and closing with an even rectangle shift the mask (by 2 px at 2, 4 and 6)
+        k = self.kernel_px
+        if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1 or k % 2 == 0:
+            raise ConfigError(f"prior.kernel_px must be an odd integer >= 1, got {k!r}")
+        if self.beamwidth_deg is not None and not 0.0 < self.beamwidth_deg < 180.0:
+            raise ConfigError(f"prior.beamwidth_deg must be None (radar.beamwidth_deg) or in (0, 180), "
+                              f"got {self.beamwidth_deg!r}")
         if self.surface_step_rel is not None and not 0 < self.surface_step_rel < 1:
             raise ConfigError(f"prior.surface_step_rel must be None or in (0, 1), got {self.surface_step_rel!r}")
 
@@ -584,8 +599,8 @@ def _coerce(hint: Any, value: Any, where: str) -> Any:
     return value
 
 
-def _integers(obj: Any, *names: str) -> None:
-    section = type(obj).__name__.removesuffix("Config").lower()
+def _integers(obj: Any, *names: str, section: str | None = None) -> None:
+    section = section or type(obj).__name__.removesuffix("Config").lower()
     for name in names:
         value = getattr(obj, name)
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
@@ -601,8 +616,8 @@ def _finite(obj: Any, section: str | None = None) -> None:
             raise ConfigError(f"{section}.{f.name} must be a finite number, got {v!r}")
 
 
-def _positive(obj: Any, *names: str) -> None:
-    section = type(obj).__name__.removesuffix("Config").lower()
+def _positive(obj: Any, *names: str, section: str | None = None) -> None:
+    section = section or type(obj).__name__.removesuffix("Config").lower()
     for name in names:
         value = getattr(obj, name)
         if not value > 0:

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from glassnav.config import CameraConfig, PriorConfig
+from glassnav.errors import InputError
 
 
 def prior_range(detection, config: PriorConfig, method: str = "robust") -> float | None:
@@ -43,8 +44,11 @@ def radar_roi(camera: CameraConfig, camera_from_radar: np.ndarray, range_m: floa
 
     ``extrinsic``: theta * fx wide and theta * fy high, centred where the boresight point at
     ``range_m`` projects through ``camera_from_radar``. ``paper``: the published node's square of
-    side theta * fx at the principal point. None when the box misses the image.
+    side theta * fx at the principal point. None when the box misses the image. Raises InputError
+    when ``range_m`` is not a finite number.
     """
+    if isinstance(range_m, bool) or not _is_finite_number(range_m):
+        raise InputError(f"range_m: expected a finite range in metres, got {range_m!r}")
     theta = math.radians(beamwidth_deg)
     if mode == "paper":
         uc, vc, half_w, half_h = camera.cx, camera.cy, theta * camera.fx / 2, theta * camera.fx / 2
@@ -67,7 +71,16 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
     """(H, W) uint8 mask, 1 = glass candidate. ``depth_m``: (H, W) float, 0 or NaN = no depth.
 
     No radar reflector (``range_m`` None) gives an empty mask: without a return there is no evidence.
+    Raises InputError when ``depth_m`` is not (camera.height, camera.width) or ``range_m`` is not None
+    or a finite number.
     """
+    shape = getattr(depth_m, "shape", None)
+    if shape != (camera.height, camera.width):
+        got = f"shape {shape}" if shape is not None else type(depth_m).__name__
+        raise InputError(f"depth_m: expected an array of shape (camera.height, camera.width) = "
+                         f"({camera.height}, {camera.width}), got {got}")
+    if range_m is not None and (isinstance(range_m, bool) or not _is_finite_number(range_m)):
+        raise InputError(f"range_m: expected a finite range in metres or None (no reflector), got {range_m!r}")
     mask = np.zeros(depth_m.shape, dtype=np.uint8)
     if range_m is None:
         return mask
@@ -86,6 +99,13 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.kernel_px, config.kernel_px))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
+
+
+def _is_finite_number(value) -> bool:
+    try:
+        return math.isfinite(value)
+    except TypeError:  # not a real number (a string, an array of several values)
+        return False
 
 
 def _on_reflector_surface(depth_m: np.ndarray, range_m: float, tau_m: float, step_rel: float) -> np.ndarray:

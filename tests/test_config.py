@@ -1,4 +1,6 @@
+import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -50,6 +52,28 @@ def test_bad_config_names_the_field(data, needle):
     ("tracker", "release_margin_m", -0.1, "tracker.release_margin_m must be >= 0"),
     ("grid", "max_height_m", float("inf"), "grid.max_height_m must be a finite number"),
     ("camera", "max_depth_m", float("nan"), "camera.max_depth_m must be a finite number"),
+    # an even opening/closing rectangle shifts the prior mask by 2 px; a float crashed OpenCV at run time
+    ("prior", "kernel_px", 4, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "kernel_px", 2, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "kernel_px", 0, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "kernel_px", 2.5, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "kernel_px", 5.0, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "kernel_px", True, "prior.kernel_px must be an odd integer >= 1"),
+    ("prior", "tau_m", -0.1, "prior.tau_m must be >= 0"),
+    # a beam of zero or negative width gives an empty prior; 180 degrees or more is no beam
+    ("prior", "beamwidth_deg", -40.0, r"prior.beamwidth_deg must be None \(radar.beamwidth_deg\) or in \(0, 180\)"),
+    ("prior", "beamwidth_deg", 0.0, "prior.beamwidth_deg must be None"),
+    ("prior", "beamwidth_deg", 180.0, "prior.beamwidth_deg must be None"),
+    ("prior", "beamwidth_deg", float("nan"), "prior.beamwidth_deg must be"),
+    # a non-integer limit is never reached: every peak is kept
+    ("peaks", "max_peaks", 2.5, "peaks.max_peaks must be an integer"),
+    ("peaks", "max_peaks", 0, "peaks.max_peaks must be positive"),
+    ("peaks", "cfar_window_m", 0.0, "peaks.cfar_window_m must be positive"),
+    # a negative guard puts the tested bin into its own background window
+    ("peaks", "cfar_guard_m", -0.5, "peaks.cfar_guard_m must be >= 0"),
+    ("peaks", "max_range_m", 0.5, r"peaks.max_range_m must be None or greater than peaks.min_range_m \(0.76\)"),
+    ("peaks", "max_range_m", 0.76, "peaks.max_range_m must be None or greater than peaks.min_range_m"),
+    ("peaks", "min_range_m", float("inf"), "peaks.min_range_m must be a finite number"),
 ])
 def test_values_that_would_silently_break_the_map_are_refused(section, field, value, needle):
     """Each passed validation before and then disabled part of the map, or failed only at export."""
@@ -57,6 +81,53 @@ def test_values_that_would_silently_break_the_map_are_refused(section, field, va
     setattr(getattr(config, section), field, value)
     with pytest.raises(ConfigError, match=needle):
         config.validate()
+
+
+@pytest.mark.parametrize("section, field, value", [
+    ("prior", "kernel_px", 6), ("prior", "beamwidth_deg", -1.0), ("peaks", "max_peaks", 1.5),
+    ("peaks", "cfar_guard_m", -0.1), ("peaks", "max_range_m", 0.1),
+])
+def test_prior_and_peak_sections_refuse_bad_values_on_their_own(section, field, value):
+    """PeakConfig / PriorConfig.validate() alone (as the radar tools call it) names the config key."""
+    section_config = dataclasses.replace(getattr(GlassnavConfig(), section), **{field: value})
+    with pytest.raises(ConfigError, match=f"^{section}.{field} must be"):
+        section_config.validate()
+
+
+def test_even_kernel_from_a_file_names_the_field_and_says_odd(tmp_path):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"prior": {"kernel_px": 4}}))
+    with pytest.raises(ConfigError, match="prior.kernel_px must be an odd integer"):
+        GlassnavConfig.from_file(path)
+
+
+def test_valid_prior_and_peak_settings_still_validate():
+    GlassnavConfig().validate()
+    for prior in ({"kernel_px": 1}, {"kernel_px": 3}, {"kernel_px": 7}, {"beamwidth_deg": None},
+                  {"beamwidth_deg": 25.0}, {"beamwidth_deg": 179.0}, {"tau_m": 0.0}):
+        GlassnavConfig.from_dict({"prior": prior})
+    config = GlassnavConfig()
+    config.prior.kernel_px = np.int64(5)  # a numpy integer is an integer
+    config.validate()
+    for peaks in ({"max_peaks": 1}, {"cfar_guard_m": 0.0}, {"max_range_m": None}, {"max_range_m": 6.0},
+                  {"min_range_m": -1.0, "max_range_m": 0.1}, {"min_range_m": 9.0}):
+        GlassnavConfig.from_dict({"peaks": peaks})
+
+
+def test_every_shipped_config_validates():
+    """The built-in scenes' sensors, the shipped models' prior settings and the defaults."""
+    from glassnav.config import PriorConfig
+    from glassnav.sim import library
+
+    GlassnavConfig().validate()
+    for name in library.builtin_names():
+        scene = library.builtin(name)
+        for section in (scene.camera, scene.radar):
+            if section is not None:
+                section.validate()
+    for card in Path(__file__).resolve().parents[1].joinpath("models").glob("*.json"):
+        prior = json.loads(card.read_text())["training"]["data"]["prior"]
+        PriorConfig(**prior).validate()
 
 
 def test_grid_thresholds_in_log_odds():

@@ -112,3 +112,65 @@ def test_d_r_is_the_nearest_strong_reflector_not_clutter():
     assert prior_range(_detection(), config) is None
     assert prior_range(detection, PriorConfig(range_select="strongest")) == 5.0
     assert prior_range(_detection((2.0, 60.0, 15.0)), config, method="argmax") == 2.0
+
+
+@pytest.mark.parametrize("range_m", [float("nan"), float("inf"), -float("inf"), np.float64("nan"), "3.0", True])
+def test_a_range_that_is_not_a_finite_number_is_an_input_error(range_m):
+    from glassnav.errors import InputError
+
+    depth = np.ones((480, 640), np.float32)
+    with pytest.raises(InputError, match="range_m: expected a finite range in metres or None"):
+        radar_prior(depth, range_m, CAM, np.eye(4), PriorConfig(), BEAM)
+    with pytest.raises(InputError, match="range_m: expected a finite range in metres"):
+        radar_roi(CAM, np.eye(4), range_m, BEAM)
+
+
+@pytest.mark.parametrize("shape", [(720, 1280), (240, 320), (640, 480), (480, 640, 1), (480,)])
+def test_depth_of_another_size_than_the_camera_is_an_input_error(shape):
+    """Else the beam's box lands in the wrong pixel grid: a misplaced or clipped mask, silently."""
+    from glassnav.errors import InputError
+
+    depth = np.ones(shape, np.float32)
+    with pytest.raises(InputError, match=r"depth_m: expected an array of shape \(camera.height, camera.width\) "
+                                         r"= \(480, 640\)"):
+        radar_prior(depth, 1.0, CAM, np.eye(4), PriorConfig(), BEAM)
+    with pytest.raises(InputError, match="depth_m"):  # no reflector still needs a depth of the camera's size
+        radar_prior(depth, None, CAM, np.eye(4), PriorConfig(), BEAM)
+
+
+def test_finite_ranges_of_any_number_type_still_build_the_prior():
+    depth = np.full((480, 640), 2.0, np.float32)
+    depth[200:260, 300:360] = 0.0
+    masks = [radar_prior(depth, r, CAM, np.eye(4), PriorConfig(), BEAM) for r in (2.0, 2, np.float64(2.0),
+                                                                                 np.float32(2.0))]
+    assert all(np.array_equal(m, masks[0]) for m in masks) and masks[0].sum() == 60 * 60
+
+
+@pytest.mark.parametrize("kernel_px", [2, 4, 6, 2.5])
+def test_the_prior_kernel_must_be_an_odd_integer(kernel_px):
+    """An even rectangle shifts OpenCV's opening and closing (a block moves by 2 px); 2.5 crashed OpenCV."""
+    from glassnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="prior.kernel_px must be an odd integer >= 1"):
+        PriorConfig(kernel_px=kernel_px).validate()
+
+
+@pytest.mark.parametrize("kernel_px", [1, 3, 5, 7])
+def test_odd_kernels_keep_the_mask_in_place(kernel_px):
+    config = PriorConfig(kernel_px=kernel_px, surface_step_rel=None)
+    config.validate()
+    depth = np.full((480, 640), 1.0, np.float32)
+    depth[200:280, 280:360] = np.nan
+    ys, xs = np.nonzero(radar_prior(depth, 1.0, CameraConfig(), np.eye(4), config, BEAM))
+    assert (ys.min(), ys.max(), xs.min(), xs.max()) == (200, 279, 280, 359)
+
+
+@pytest.mark.parametrize("beamwidth_deg", [-40.0, 0.0, 180.0, 200.0])
+def test_the_prior_beam_width_must_be_a_beam(beamwidth_deg):
+    """A beam of zero or negative width gave an empty prior, silently."""
+    from glassnav.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="prior.beamwidth_deg must be None"):
+        PriorConfig(beamwidth_deg=beamwidth_deg).validate()
+    PriorConfig(beamwidth_deg=None).validate()  # None: the radar's
+    PriorConfig(beamwidth_deg=25.0).validate()
