@@ -11,12 +11,12 @@ graph: PyTorch, and ONNX Runtime on a file from ``export_onnx``.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -24,7 +24,6 @@ import numpy as np
 from glassnav.config import MASK_THRESHOLD
 from glassnav.errors import InputError, MissingExtraError, ModelError
 
-#: Where shipped weights live: the repository's models/ folder (or $GLASSNAV_MODELS).
 log = logging.getLogger("glassnav")
 
 DEFAULT_MODEL = "glassformer_b0_fast"
@@ -32,6 +31,7 @@ WEIGHTS_KEY = "glassnav.weights_sha256"  # ONNX metadata: the digest of the weig
 
 
 def models_dir() -> Path:
+    """Where shipped weights live: the repository's models/ folder (or $GLASSNAV_MODELS)."""
     return Path(os.environ.get("GLASSNAV_MODELS", Path(__file__).resolve().parents[1] / "models"))
 
 
@@ -49,9 +49,18 @@ def resolve_model_path(path: str) -> Path | None:
 
 
 def network_size(height: int, width: int, input_hw: tuple[int, int]) -> tuple[int, int]:
-    """(H, W) for the network: the image's aspect ratio, about the card's pixel count, multiples of 32."""
-    scale = math.sqrt(input_hw[0] * input_hw[1] / (height * width))
-    return max(32, round(height * scale / 32) * 32), max(32, round(width * scale / 32) * 32)
+    """(H, W) for the network: the image's aspect ratio, about the card's pixel count, multiples of 32.
+    A side below 32 becomes 32 and the other side keeps the pixel count (a 4000 x 10 strip gets
+    1536 x 32 at 192 x 256, not 4448 x 32)."""
+    budget = input_hw[0] * input_hw[1]
+    scale = math.sqrt(budget / (height * width))
+    h, w = round(height * scale / 32) * 32, round(width * scale / 32) * 32
+    longest = max(32, round(budget / 32 / 32) * 32)  # the other side when one is 32
+    if h < 32:
+        h, w = 32, max(32, min(w, longest))
+    if w < 32:
+        h, w = max(32, min(h, longest)), 32
+    return h, w
 
 
 #: How a card's ``resize`` fits an image to the network: "keep_aspect" (the default: ``network_size``)
@@ -215,10 +224,10 @@ def _describe(value) -> str:
 
 
 def _card_for(path: Path, model, load_card) -> dict:
-    try:
-        return load_card(path)
-    except (ModelError, FileNotFoundError, OSError):
-        return dict(getattr(model, "default_card", {}))
+    """The card beside ``path``, else (none there: an original ``.pt``) the model's default card. A
+    card that is there but malformed is a ModelError, never silently replaced by the default."""
+    card = load_card(path, missing_ok=True)
+    return card if card is not None else dict(getattr(model, "default_card", {}))
 
 
 def _onnx_session(path: Path | None, threads: int):
@@ -232,23 +241,30 @@ def _onnx_session(path: Path | None, threads: int):
     return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
-def export_graph(model, rgb, mask, out: Path, metadata: dict[str, str] | None = None) -> Path:
+def export_graph(model, rgb, mask, out: Path, metadata: dict[str, str] | None = None,
+                 check: Callable[[Path], None] | None = None) -> Path:
     """The classic ONNX exporter (opset 17) with a dynamic image size, written atomically to ``out``;
-    ``metadata`` goes into the graph's metadata_props."""
+    ``metadata`` goes into the graph's metadata_props. ``check(temp_path)`` runs on the finished graph
+    before it replaces ``out``: a graph that fails it leaves ``out`` as it was. No temp file is left."""
     import torch
 
     tmp = out.with_name(f".{out.name}.tmp")
-    torch.onnx.export(model, (rgb, mask), str(tmp), input_names=["rgb", "radar_mask"], output_names=["logits"],
-                      dynamic_axes={"rgb": {2: "h", 3: "w"}, "radar_mask": {2: "h", 3: "w"},
-                                    "logits": {2: "h", 3: "w"}}, opset_version=17, dynamo=False)
-    if metadata:
-        import onnx
+    try:
+        torch.onnx.export(model, (rgb, mask), str(tmp), input_names=["rgb", "radar_mask"], output_names=["logits"],
+                          dynamic_axes={"rgb": {2: "h", 3: "w"}, "radar_mask": {2: "h", 3: "w"},
+                                        "logits": {2: "h", 3: "w"}}, opset_version=17, dynamo=False)
+        if metadata:
+            import onnx
 
-        graph = onnx.load(str(tmp))
-        for key, value in metadata.items():
-            graph.metadata_props.add(key=key, value=value)
-        onnx.save(graph, str(tmp))
-    os.replace(tmp, out)
+            graph = onnx.load(str(tmp))
+            for key, value in metadata.items():
+                graph.metadata_props.add(key=key, value=value)
+            onnx.save(graph, str(tmp))
+        if check is not None:
+            check(tmp)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
     return out
 
 
@@ -282,7 +298,7 @@ def export_onnx(path: str | os.PathLike, out: str | os.PathLike | None = None, c
     from glassnav.model import load_card, load_model
 
     path = Path(path)
-    from glassnav.exports import check_output_file
+    from glassnav.exports import check_output_file, write_json
 
     out = check_output_file(out if out else path.with_suffix(".onnx"), ".onnx", "--out")
     model = load_model(path).eval()
@@ -291,17 +307,21 @@ def export_onnx(path: str | os.PathLike, out: str | os.PathLike | None = None, c
     rng = np.random.default_rng(0)
     rgb = torch.from_numpy(rng.random((1, 3, h, w), dtype=np.float32))
     mask = torch.from_numpy((rng.random((1, 1, h, w)) > 0.5).astype(np.float32))
-    export_graph(model, rgb, mask, out, {WEIGHTS_KEY: weights_digest(path)})
     diff = 0.0
-    if check:
-        session = _onnx_session(out, 2)
+
+    def matches_torch(graph: Path) -> None:
+        nonlocal diff
+        session = _onnx_session(graph, 2)
         feeds = {i.name: v for i, v in zip(session.get_inputs(), (rgb.numpy(), mask.numpy()))}
         onnx_logits = session.run(None, feeds)[0]
         with torch.inference_mode():
             diff = float(np.abs(onnx_logits - model(rgb, mask).numpy()).max())
-        if diff > 1e-4:
-            raise ModelError(f"{out}: ONNX logits differ from PyTorch by {diff:.2e} (> 1e-4)")
+        if not diff <= 1e-4:  # NaN fails too
+            raise ModelError(f"{out}: ONNX logits differ from PyTorch by {diff:.2e} (> 1e-4); "
+                             f"the graph was not written")
+
+    export_graph(model, rgb, mask, out, {WEIGHTS_KEY: weights_digest(path)}, matches_torch if check else None)
     card_path = out.with_suffix(".json")
-    if not card_path.exists():
-        card_path.write_text(json.dumps(card, indent=1) + "\n")
+    if not card_path.exists():  # never over a file of the user's
+        write_json(card_path, card)
     return out, diff

@@ -315,3 +315,49 @@ def test_pickled_objects_are_refused(tmp_path, reference_b0):
 def test_package_exports_load_model():
     assert glassnav.load_model is load_model
     assert "load_model" in glassnav.__all__
+
+
+def test_weights_that_hold_nan_or_integers_are_refused(tmp_path, reference_b0):
+    state = {k: v.clone() for k, v in reference_b0.state_dict().items()}
+    state["head.weight"][0, 0] = float("nan")
+    state["fuse.bias"] = torch.full_like(state["fuse.bias"], float("inf"))
+    torch.save(state, tmp_path / "nan.pt")
+    with pytest.raises(ModelError, match=r"2 tensor\(s\) holding NaN or infinity: .*head.weight") as info:
+        load_model(tmp_path / "nan.pt")
+    assert "fuse.bias" in str(info.value)
+    state = {k: v.clone() for k, v in reference_b0.state_dict().items()}
+    state["head.weight"] = state["head.weight"].round().to(torch.int64)
+    torch.save(state, tmp_path / "int.pt")
+    with pytest.raises(ModelError, match=r"not float where the model's are: head.weight"):
+        load_model(tmp_path / "int.pt")
+
+
+def test_a_weight_under_two_namings_is_refused(tmp_path, reference_b0):
+    state = reference_b0.state_dict()
+    encoder = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
+    both = dict(state) | {f"encoder.{k}": torch.zeros_like(v) for k, v in hf4_to_hf5(encoder).items()}
+    torch.save(both, tmp_path / "both.pt")
+    with pytest.raises(ModelError, match=r"appear twice under different key names .*encoder\.patch_embeddings"):
+        load_model(tmp_path / "both.pt")
+
+
+def test_card_numbers_must_be_finite_and_not_booleans(tmp_path):
+    model = create_model("segformer_rgb_b0_fast")
+    for card, what in [({"mean": [float("nan"), 0.0, 0.0], "std": [1.0, 1.0, 1.0]}, "mean must be three finite"),
+                       ({"mean": [0.0, 0.0, 0.0], "std": [float("inf"), 1.0, 1.0]}, "std must be three finite"),
+                       ({"mean": [0.0, 0.0, 0.0], "std": [1e-300, 1.0, 1.0]}, "std must be 1e-6 or more"),
+                       ({"input_size": [True, 96]}, "input_size"), ({"scale": True}, "scale")]:
+        with pytest.raises(ModelError, match=what):
+            save_model(model, tmp_path / "m.safetensors", card)
+    assert list(tmp_path.iterdir()) == []
+    save_model(model, tmp_path / "m.safetensors", {})
+    card = json.loads((tmp_path / "m.json").read_text())
+    (tmp_path / "m.json").write_text(json.dumps(card | {"architecture": card["architecture"] | {"encoder": "b9"}}))
+    with pytest.raises(ModelError, match=r"m\.json: model card architecture cannot be built: .*b9"):
+        load_model(tmp_path / "m.safetensors")
+    (tmp_path / "m.json").write_text(json.dumps(card | {"architecture": {"class": ["GlassFormer"]}}))
+    with pytest.raises(ModelError, match="architecture must be an object naming its class"):
+        load_model(tmp_path / "m.safetensors")
+    (tmp_path / "m.json").write_text(json.dumps(card).replace('"std": null', '"std": NaN').replace('"mean": null', '"mean": [0, 0, 0]'))
+    with pytest.raises(ModelError, match="std must be three finite"):
+        load_card(tmp_path / "m.safetensors")

@@ -29,6 +29,10 @@ def test_network_size_keeps_the_aspect_in_multiples_of_32():
     assert network_size(240, 424, (192, 256)) == (160, 288)  # 16:9 stays about 16:9
     h, w = network_size(480, 848, (192, 256))
     assert h % 32 == 0 and w % 32 == 0 and abs(w / h - 848 / 480) < 0.1
+    # a side held at 32 leaves the other the card's pixel count, not its unclamped scale
+    assert network_size(4000, 10, (192, 256)) == (1536, 32) and network_size(10, 4000, (192, 256)) == (32, 1536)
+    assert network_size(100000, 1, (192, 256)) == (1536, 32)
+    assert network_size(20, 24, (32, 32)) == (32, 32)
 
 
 def test_a_letterbox_card_fits_the_longest_side_and_pads_around_it():
@@ -168,3 +172,53 @@ def test_glass_costmap_warns_when_its_prior_is_not_the_one_the_model_was_trained
                                                                                surface_step_rel=step)))
         assert [w for w in ("tau_m = 0.8", "surface_step_rel = 0.1")
                 if any(f"prior.{w}," in r.message for r in caplog.records)] == warned
+
+
+def test_a_failed_export_keeps_the_graph_there_and_leaves_no_temp_file(model_file, tmp_path, monkeypatch):
+    import shutil
+
+    from glassnav import segmenter as sg
+
+    path = tmp_path / "m.safetensors"
+    shutil.copy(model_file, path)
+    shutil.copy(model_file.with_suffix(".json"), path.with_suffix(".json"))
+    export_onnx(path)
+    before = path.with_suffix(".onnx").read_bytes()
+    real = sg._onnx_session
+
+    class Off:  # a graph whose logits are off by 1: fails the 1e-4 check
+        def __init__(self, graph, threads):
+            self.session = real(graph, threads)
+
+        def get_inputs(self):
+            return self.session.get_inputs()
+
+        def run(self, names, feeds):
+            return [out + 1.0 for out in self.session.run(names, feeds)]
+
+    monkeypatch.setattr(sg, "_onnx_session", Off)
+    with pytest.raises(ModelError, match="differ from PyTorch by 1.00e"):
+        export_onnx(path)
+    assert path.with_suffix(".onnx").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.json", "m.onnx", "m.safetensors"]
+
+
+def test_a_malformed_card_beside_an_original_pt_is_an_error_not_the_default(tmp_path):
+    import json
+
+    import torch
+
+    torch.save(create_model("glassformer_b0").state_dict(), tmp_path / "orig.pt")
+    assert Segmenter.from_file(tmp_path / "orig.pt").card["input_size"] == [402, 402]  # no card: the default
+    good = {"variant": "glassformer_b0", "input_size": [96, 96], "rgb_order": "rgb", "scale": 1 / 255,
+            "radar": True, "resize": "letterbox"}
+    (tmp_path / "orig.json").write_text(json.dumps(good))
+    assert Segmenter.from_file(tmp_path / "orig.pt").card["input_size"] == [96, 96]
+    for bad, what in [({"rgb_order": "grb"}, "rgb_order"), ({"input_size": [96]}, "input_size"),
+                      ({"resize": "stretch"}, "resize")]:
+        (tmp_path / "orig.json").write_text(json.dumps(good | bad))
+        with pytest.raises(ModelError, match=f"orig.json: model card: {what}"):
+            Segmenter.from_file(tmp_path / "orig.pt")
+    (tmp_path / "orig.json").write_text("{not json")
+    with pytest.raises(ModelError, match="orig.json: unreadable model card"):
+        Segmenter.from_file(tmp_path / "orig.pt")

@@ -128,13 +128,18 @@ def load_state_dict_strict(module: nn.Module, state_dict: Mapping[str, torch.Ten
     """``module.load_state_dict(strict=True)`` that first lists every missing and unexpected key and
     every shape mismatch in one ModelError (attributes ``missing``, ``unexpected``, ``mismatched``)."""
     expected = module.state_dict()
-    bad_values = [k for k, v in state_dict.items() if not isinstance(v, torch.Tensor)]
+    tensors = {k: v for k, v in state_dict.items() if isinstance(v, torch.Tensor)}
+    # not tensors, or integers / bools where the model holds floats (silently cast otherwise)
+    bad_values = [key_prefix + k for k, v in state_dict.items() if k not in tensors
+                  or (k in expected and expected[k].is_floating_point() and not v.is_floating_point())]
     missing = [key_prefix + k for k in expected if k not in state_dict]
     unexpected = [key_prefix + k for k in state_dict if k not in expected]
-    mismatched = [(key_prefix + k, tuple(state_dict[k].shape), tuple(expected[k].shape))
-                  for k in expected if k in state_dict and k not in bad_values
-                  and tuple(state_dict[k].shape) != tuple(expected[k].shape)]
-    if missing or unexpected or mismatched or bad_values:
+    mismatched = [(key_prefix + k, tuple(tensors[k].shape), tuple(expected[k].shape))
+                  for k in expected if k in tensors and tuple(tensors[k].shape) != tuple(expected[k].shape)]
+    # a NaN weight makes every logit NaN, and a NaN logit is never glass: a detector that finds nothing
+    not_finite = [key_prefix + k for k, v in tensors.items()
+                  if k in expected and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if missing or unexpected or mismatched or bad_values or not_finite:
         name = getattr(module, "default_card", {}).get("variant") or type(module).__name__
         parts = []
         if missing:
@@ -145,7 +150,10 @@ def load_state_dict_strict(module: nn.Module, state_dict: Mapping[str, torch.Ten
             shown = [f"{k} (file {a} vs model {b})" for k, a, b in mismatched]
             parts.append(f"{len(mismatched)} shape mismatch(es): {listing(shown)}")
         if bad_values:
-            parts.append(f"{len(bad_values)} value(s) that are not tensors: {listing(bad_values)}")
+            parts.append(f"{len(bad_values)} value(s) that are not tensors, or not float where the model's are: "
+                         f"{listing(bad_values)}")
+        if not_finite:
+            parts.append(f"{len(not_finite)} tensor(s) holding NaN or infinity: {listing(not_finite)}")
         error = ModelError(f"{source}: weights do not fit {name}: " + "; ".join(parts))
         error.missing, error.unexpected, error.mismatched = missing, unexpected, mismatched
         raise error
@@ -204,7 +212,10 @@ def load_model(path: str | os.PathLike, variant: str | None = None) -> nn.Module
             if variant is not None and variant in list_models():
                 model = create_model(variant)
             else:
-                model = build_from_architecture(card["architecture"])
+                try:
+                    model = build_from_architecture(card["architecture"])
+                except (ModelError, TypeError, ValueError, KeyError) as exc:
+                    raise ModelError(f"{card_path(path)}: model card architecture cannot be built: {exc}") from None
                 if variant is not None:
                     _check_encoder_variant(variant, model.encoder.config.name, path)
             load_state_dict_strict(model, state, path)
@@ -301,11 +312,13 @@ def _find_card(path: Path) -> dict | None:
     return card
 
 
-def load_card(path: str | os.PathLike) -> dict:
+def load_card(path: str | os.PathLike, missing_ok: bool = False) -> dict | None:
     """The card of a weights file (``x.safetensors`` -> ``x.json``; a ``.json`` path is read directly).
-    Raises ModelError when there is none or it is malformed."""
+    Raises ModelError when it is malformed, and when there is none unless ``missing_ok`` (then None)."""
     path = Path(path)
     card = _find_card(path)
+    if card is None and missing_ok:
+        return None
     if card is None:
         raise ModelError(f"{card_path(path)}: no model card beside {path.name}")
     return card
@@ -320,27 +333,32 @@ def _validate_card(card, source) -> None:
     for key in ("variant", "input_size", "rgb_order", "scale", "radar"):
         if key not in card:
             bad(f"missing '{key}'")
+    def number(x) -> bool:  # JSON reads NaN and Infinity too; true is not a number here
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
     size = card["input_size"]
-    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
+    if not (isinstance(size, list) and len(size) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
         bad(f"input_size must be [H, W] positive integers, got {size!r}")
     if card["rgb_order"] not in ("rgb", "bgr"):
         bad(f"rgb_order must be 'rgb' or 'bgr', got {card['rgb_order']!r}")
     if card.get("resize", "keep_aspect") not in RESIZE_MODES:
         bad(f"resize must be one of {', '.join(repr(m) for m in RESIZE_MODES)}, got {card['resize']!r}")
-    if not isinstance(card["scale"], (int, float)) or not math.isfinite(card["scale"]) or card["scale"] <= 0:
+    if not number(card["scale"]) or card["scale"] <= 0:
         bad(f"scale must be a positive number, got {card['scale']!r}")
     mean, std = card.get("mean"), card.get("std")
     if (mean is None) != (std is None):
         bad("mean and std must both be given or both be null")
     for name, v in (("mean", mean), ("std", std)):
-        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)):
-            bad(f"{name} must be three numbers or null, got {v!r}")
-    if std is not None and any(x <= 0 for x in std):
-        bad(f"std must be positive, got {std!r}")
+        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(number(x) for x in v)):
+            bad(f"{name} must be three finite numbers or null, got {v!r}")
+    if std is not None and any(x < 1e-6 for x in std):  # 0 in float32 below ~1e-45: inputs of inf
+        bad(f"std must be 1e-6 or more, got {std!r}")
     if not isinstance(card["radar"], bool):
         bad(f"radar must be true or false, got {card['radar']!r}")
-    if "architecture" in card and not isinstance(card["architecture"], dict):
-        bad("architecture must be an object")
+    if "architecture" in card and not (isinstance(card["architecture"], dict)
+                                       and isinstance(card["architecture"].get("class"), str)):
+        bad(f"architecture must be an object naming its class, got {card['architecture']!r}")
 
 
 _DTYPES = {"float32": torch.float32, "fp32": torch.float32, "float16": torch.float16, "fp16": torch.float16,

@@ -76,9 +76,8 @@ def _resolve(spec: Any) -> tuple[nn.Module | None, dict[str, Any], str]:
         if not path.exists():
             raise InputError(f"{path}: no such model file")
         model = load_model(path)
-        try:
-            card = load_card(path)
-        except (GlassnavError, OSError):
+        card = load_card(path, missing_ok=True)  # a malformed card is an error, not the default's
+        if card is None:
             card = dict(getattr(model, "default_card", {}) or {})
         return model, dict(card), str(path)
     raise InputError(f"model: expected a path, an nn.Module or {RADAR_OVERLAY!r}, got {type(spec).__name__}")

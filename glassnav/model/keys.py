@@ -59,17 +59,31 @@ _NV_NORM = re.compile(r"^norm(\d+)\.(\w+)$")
 IGNORED_HEADS = ("head.", "classifier.", "decode_head.", "auxiliary_head.")
 
 
+def unique_keys(pairs) -> dict:
+    """A dict of ``(key, value)`` pairs; ModelError when two renamed keys land on one name (a file
+    holding the same weight under two namings, 4.x and 5.x say), which would drop one silently."""
+    out, twice = {}, []
+    for key, value in pairs:
+        if key in out:
+            twice.append(key)
+        out[key] = value
+    if twice:
+        raise ModelError(f"{len(twice)} weight(s) appear twice under different key names (two namings in one "
+                         f"file?): {listing(twice)}")
+    return out
+
+
 def _translate(state_dict: Mapping[str, torch.Tensor], key_fn, strict: bool, scheme: str) -> dict:
-    out, unknown = {}, []
+    pairs, unknown = [], []
     for key, value in state_dict.items():
         new = key_fn(key)
         if new is None:
             unknown.append(key)
             new = key  # kept, so a loader reports it as unexpected
-        out[new] = value
+        pairs.append((new, value))
     if strict and unknown:
         raise ModelError(f"{len(unknown)} key(s) are not {scheme} encoder keys: {listing(unknown)}")
-    return out
+    return unique_keys(pairs)
 
 
 def hf5_key_to_hf4(key: str) -> str | None:
@@ -215,12 +229,12 @@ def hf_segmentation_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict:
     encoder = {k[len("segformer."):]: v for k, v in state_dict.items() if k.startswith("segformer.")}
     if any(k.startswith("stages.") for k in encoder):
         encoder = hf5_to_hf4(encoder, strict=False)
-    out = {f"segformer.{k}": v for k, v in encoder.items()}
+    pairs = [(f"segformer.{k}", v) for k, v in encoder.items()]
     for key, value in state_dict.items():
         if not key.startswith("segformer."):
             m = _HF_HEAD.match(key)
-            out[f"decode_head.linear_c.{m[2]}.proj.{m[3]}" if m else key] = value
-    return out
+            pairs.append((f"decode_head.linear_c.{m[2]}.proj.{m[3]}" if m else key, value))
+    return unique_keys(pairs)
 
 
 def encoder_state_dict(state_dict: Mapping[str, torch.Tensor]) -> tuple[dict, str, list[str]]:
@@ -250,7 +264,7 @@ def encoder_state_dict(state_dict: Mapping[str, torch.Tensor]) -> tuple[dict, st
     if ignored:
         log.warning("using only the encoder: ignoring %d head key(s) beside it: %s", len(ignored),
                     listing(ignored, 3))
-    return {**mit, **outside}, scheme, ignored
+    return unique_keys([*mit.items(), *outside.items()]), scheme, ignored
 
 
 def model_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict:
@@ -260,7 +274,7 @@ def model_state_dict(state_dict: Mapping[str, torch.Tensor]) -> dict:
     rest = {k: v for k, v in state_dict.items() if not k.startswith("encoder.")}
     if any(k.startswith("stages.") for k in encoder):
         encoder = hf5_to_hf4(encoder, strict=False)
-    return {**{f"encoder.{k}": v for k, v in encoder.items()}, **rest}
+    return unique_keys([*((f"encoder.{k}", v) for k, v in encoder.items()), *rest.items()])
 
 
 def listing(items, limit: int = 12) -> str:
