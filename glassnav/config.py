@@ -237,6 +237,10 @@ class GlassPointsConfig:
     plane_inlier_m: float = 0.03
     plane_consistency_m: float = 0.15  # fitted plane must meet the boresight within this of d_r
     max_tilt_deg: float = 45.0  # fitted normal within this of the boresight
+    # A tracked pane turned further than this from the radar cannot have returned d_r: its foot of the
+    # perpendicular, where a specular echo comes from, lies where a 40-degree beam's amplitude pattern
+    # is below 1 % (73 degrees), under the noise at any indoor range.
+    max_echo_tilt_deg: float = 70.0
     # A frame's mask is placed at d_r only if at least this share of its pixels whose depth reaches
     # the plane see more than see_through_margin_m past it (else d_r is the surface depth sees, not
     # glass); pixels ending before the plane are a nearer surface the mask spilled onto, not a vote.
@@ -258,6 +262,9 @@ class GlassPointsConfig:
             raise ConfigError(f"glass_points.ring_px must be >= 0, got {self.ring_px}")
         if not 0.0 <= self.min_see_through_share <= 1.0:
             raise ConfigError(f"glass_points.min_see_through_share must be in [0, 1], got {self.min_see_through_share}")
+        for name in ("max_tilt_deg", "max_echo_tilt_deg"):
+            if not 0.0 <= getattr(self, name) < 90.0:
+                raise ConfigError(f"glass_points.{name} must be in [0, 90), got {getattr(self, name)!r}")
 
 
 @dataclass

@@ -491,9 +491,22 @@ def check_output_file(path, suffix: str, name: str) -> Path:
 
 
 def write_json(path, data) -> Path:
-    """``data`` as indented JSON, written atomically (:func:`atomic_write`)."""
-    text = (json.dumps(data, indent=2) + "\n").encode()
+    """``data`` as indented strict JSON (NaN and infinities as null), written atomically
+    (:func:`atomic_write`)."""
+    text = (json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n").encode()
     return atomic_write(path, lambda f: f.write(text))
+
+
+def json_safe(value):
+    """``value`` with every NaN and infinity (a metric of no frames, a stage never timed) as None:
+    JSON has no NaN, and a file holding one is not JSON to most readers."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value
 
 
 def _check_grid(grid: GridMap) -> None:

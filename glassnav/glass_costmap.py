@@ -186,6 +186,7 @@ class GlassCostmap:
                 points_world, normal_xy, weight = self._extend_tracked(
                     nearby, mask, depth_m, world_from_camera, glass, points_world, normal_xy, weight)
             tracks, forget, grid_points, voxel_glass, voxel_forget = (), None, points_world, points_world, None
+            voxel_weight = weight  # a guessed plane's points count for less in 3D too
             if self.tracker is not None:
                 tracks, track_points, track_normals, forget = self._track(points_world, world_from_camera, beam)
                 if len(track_points):
@@ -196,6 +197,8 @@ class GlassCostmap:
                 if self.voxels is not None:
                     step = self.config.voxel.resolution_m / 2
                     voxel_glass = np.concatenate([points_world, *(_quad_points(t, step) for t in tracks)])
+                    voxel_weight = np.concatenate([voxel_weight, np.ones(len(voxel_glass) - len(points_world),
+                                                                         np.float32)])
                     lateral = self.config.grid.release_lateral_m
                     voxel_forget = [_quad_points(t, step, t.released_span_s(lateral))
                                     for t in self.tracker.removed if t.status == "released"]
@@ -208,7 +211,7 @@ class GlassCostmap:
                 for released in voxel_forget or ():
                     self.voxels.release(released, self.config.voxel.glass_clamp_max)
                 self.voxels.integrate(self._depth_points(depth_m, world_from_camera), world_from_camera[:3, 3],
-                                      voxel_glass)
+                                      voxel_glass, voxel_weight)
                 clock.lap("voxels")
             if self.depth_only is not None:
                 self.depth_only.integrate(scan, np.zeros((0, 3)), None)

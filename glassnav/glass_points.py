@@ -61,7 +61,7 @@ def frame_plane(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, ref
     if denom <= 1e-6:
         return None
     crossing_m = (offset - float(normal @ origin)) / denom
-    if _range_error(normal, offset, origin, axis, range_m, config.max_tilt_deg) > config.plane_consistency_m:
+    if _range_error(normal, offset, origin, axis, range_m) > config.plane_consistency_m:
         return None
     if up_camera is not None:
         horizontal = normal - float(normal @ up_camera) * up_camera
@@ -114,32 +114,27 @@ def _tracked_at_range(planes: tuple[Plane, ...], camera_from_radar: np.ndarray, 
                       config: GlassPointsConfig) -> Plane | None:
     """The plane among ``planes`` (normals pointing away from the camera) that meets the radar
     boresight nearest d_r, within ``plane_consistency_m``; None if none does. Only a plane ahead of
-    the radar, turned less than 90 degrees from it, can be the pane that echoed: a glass side wall
-    or a pane behind the robot at the same distance is not. A tracked pane seen at a steep angle is
-    one (its glass is placed on it, not on a guess), by where it crosses the boresight."""
+    the radar and turned at most ``max_echo_tilt_deg`` from it can have returned the echo: a glass
+    side wall or a pane behind the robot at the same distance cannot."""
     origin, axis = camera_from_radar[:3, 3], camera_from_radar[:3, :3] @ np.array([0.0, 0.0, 1.0])
     best, best_err = None, config.plane_consistency_m
+    min_facing = math.cos(math.radians(config.max_echo_tilt_deg))
     for plane in planes:
-        if float(plane.normal @ axis) <= 1e-6 or plane.offset_m - float(plane.normal @ origin) <= 0:
+        if float(plane.normal @ axis) < min_facing or plane.offset_m - float(plane.normal @ origin) <= 0:
             continue
-        err = _range_error(plane.normal, plane.offset_m, origin, axis, range_m, config.max_tilt_deg)
+        err = _range_error(plane.normal, plane.offset_m, origin, axis, range_m)
         if err <= best_err:
             best, best_err = plane, err
     return best
 
 
-def _range_error(normal: np.ndarray, offset_m: float, origin: np.ndarray, axis: np.ndarray, range_m: float,
-                 max_tilt_deg: float) -> float:
+def _range_error(normal: np.ndarray, offset_m: float, origin: np.ndarray, axis: np.ndarray, range_m: float) -> float:
     """How far d_r is from a plane's range seen from the radar: the nearer of its boresight crossing
-    and, for a plane turned at most ``max_tilt_deg`` from the boresight, its perpendicular distance (a
-    specular pane echoes from the foot of the perpendicular, so a pane turned by phi crosses the
-    boresight at d_r / cos(phi): 0.19 m past d_r at 3 m and 20 deg; turned further, that foot is out
-    of the beam)."""
+    and its perpendicular distance (a specular pane echoes from the foot of the perpendicular, so a
+    pane turned by phi crosses the boresight at d_r / cos(phi): 0.19 m past d_r at 3 m and 20 deg)."""
     signed = offset_m - float(normal @ origin)
     denom = float(normal @ axis)
     crossing = abs(signed / denom - range_m) if abs(denom) > 1e-6 else math.inf
-    if abs(denom) < math.cos(math.radians(max_tilt_deg)):
-        return crossing
     return min(crossing, abs(abs(signed) - range_m))
 
 

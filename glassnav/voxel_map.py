@@ -63,21 +63,28 @@ class VoxelMap:
 
     # ---- per-frame update -------------------------------------------------------------------------
     def integrate(self, points_world: np.ndarray, origin_m: np.ndarray,
-                  glass_points_world: np.ndarray | None = None) -> None:
+                  glass_points_world: np.ndarray | None = None, glass_weights: np.ndarray | None = None) -> None:
         """Apply one frame.
 
         points_world: (N, 3) depth points, world frame, metres (non-finite rows are dropped).
         origin_m: (3,) sensor origin, world frame. glass_points_world: (K, 3) points the glass detector
         marked, world frame; those farther than ``max_range_m`` from the origin are ignored.
+        glass_weights: (K,) share of ``glass_hit`` each point gives its voxel, in (0, 1] (None: all 1),
+        as in the 2D grid: a point on a guessed plane gives less, so that two frames must agree; a
+        voxel takes the largest weight of its points.
         """
         cfg, res = self.config, self.config.resolution_m
         pts = _points(points_world, "points_world")
         origin = np.asarray(origin_m, np.float64).reshape(-1)
         if origin.shape != (3,) or not np.isfinite(origin).all():
             raise InputError(f"origin_m must be 3 finite numbers, got {origin_m!r}")
-        glass = _points(glass_points_world if glass_points_world is not None else np.zeros((0, 3)),
-                        "glass_points_world")
-        glass = glass[_sq_dist(glass, origin) <= cfg.max_range_m ** 2]
+        glass = np.asarray(glass_points_world if glass_points_world is not None else np.zeros((0, 3)), np.float64)
+        if glass.ndim != 2 or glass.shape[1] != 3:
+            raise InputError(f"glass_points_world must have shape (N, 3), got {glass.shape}")
+        weights = _glass_weights(glass_weights, len(glass))
+        with np.errstate(invalid="ignore"):  # non-finite rows are dropped
+            near = np.isfinite(glass).all(axis=1) & (_sq_dist(glass, origin) <= cfg.max_range_m ** 2)
+        glass, weights = glass[near], weights[near]
 
         r2 = _sq_dist(pts, origin)
         valid = r2 > 1e-12  # a point at the sensor is no measurement
@@ -116,6 +123,9 @@ class VoxelMap:
         if len(glass):
             g_lin = win.linear(glass)
             flags[g_lin] |= 4
+            order = np.argsort(g_lin, kind="stable")
+            g_lin, starts = np.unique(g_lin[order], return_index=True)
+            g_weight = np.maximum.reduceat(weights[order], starts)  # the largest weight in each voxel
 
         lin = _flatnonzero_sparse(flags)
         f = flags[lin]
@@ -125,7 +135,8 @@ class VoxelMap:
         g = glass_pool[flat]
         marked = (f & 4) > 0
         if len(glass):
-            g[marked] = np.minimum(g[marked] + cfg.glass_hit, cfg.glass_clamp_max)
+            w = g_weight[np.searchsorted(g_lin, lin[marked])]
+            g[marked] = np.minimum(g[marked] + np.float32(cfg.glass_hit) * w, cfg.glass_clamp_max)
             glass_pool[flat[marked]] = g[marked]
         # 0 nothing, 1 miss, 2 hit; a see-through ray never clears held glass.
         code = (f & 3).astype(np.intp)
@@ -379,6 +390,18 @@ def _points(a, name: str) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != 3:
         raise InputError(f"{name} must have shape (N, 3), got {a.shape}")
     return a if np.isfinite(a).all() else a[np.isfinite(a).all(axis=1)]
+
+
+def _glass_weights(weights, n: int) -> np.ndarray:
+    """(n,) float32 weights in (0, 1]: ``weights`` checked, or ones."""
+    if weights is None:
+        return np.ones(n, np.float32)
+    w = np.asarray(weights, np.float32)
+    if w.shape != (n,):
+        raise InputError(f"glass_weights must have shape ({n},), one per glass point, got {w.shape}")
+    if not (np.isfinite(w).all() and (w > 0).all() and (w <= 1).all()):
+        raise InputError("glass_weights must lie in (0, 1]")
+    return w
 
 
 def _sq_dist(points_m: np.ndarray, origin_m: np.ndarray) -> np.ndarray:

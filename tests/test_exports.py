@@ -531,3 +531,9 @@ def test_keepout_margin_marks_every_cell_centre_within_it(tmp_path):
     paths = ex.write_all(grid, CostmapConfig(inscribed_radius_m=0.1, inflation_radius_m=0.3), tmp_path / "all")
     mask = ex.read_nav2_map(paths["keepout_yaml"]).occupancy == 100
     assert np.array_equal(mask, np.hypot(rows - 10, cols - 10) <= 2.0 + 1e-9) and mask.sum() == 13
+
+
+def test_write_json_is_strict_json(tmp_path):
+    ex.write_json(tmp_path / "s.json", {"ms": float("nan"), "rows": [1.5, float("inf"), {"x": -float("inf")}]})
+    text = (tmp_path / "s.json").read_text()
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {"ms": None, "rows": [1.5, None, {"x": None}]}

@@ -308,13 +308,13 @@ def test_a_tracked_pane_beside_or_behind_the_radar_is_not_the_echo():
     side = Plane(np.array([1.0, 0.0, 0.0]), 1.5, "tracked")
     behind = Plane(np.array([0.0, 0.0, -1.0]), 1.5, "tracked")
     turned = Plane(np.array([math.sin(math.radians(20)), 0.0, math.cos(math.radians(20))]), 1.5, "tracked")
-    # 70 degrees: crossing the boresight at d_r it is the pane seen at a steep angle; at d_r by its
-    # perpendicular distance only, its foot lies 70 degrees off the beam
-    steep = np.array([math.sin(math.radians(70)), 0.0, math.cos(math.radians(70))])
+    # turned 60 degrees (its foot within the beam's reach) it can be the echo; 80 degrees, it cannot
+    steep = np.array([math.sin(math.radians(60)), 0.0, math.cos(math.radians(60))])
     crossing = Plane(steep, 1.5 * steep[2], "tracked")
-    foot_only = Plane(steep, 1.5, "tracked")
+    grazing = np.array([math.sin(math.radians(80)), 0.0, math.cos(math.radians(80))])
+    too_steep = Plane(grazing, 1.5, "tracked")
     for tracked, source in [((side,), "boresight"), ((behind,), "boresight"), ((side, behind), "boresight"),
-                            ((side, turned), "tracked"), ((foot_only,), "boresight"), ((crossing,), "tracked")]:
+                            ((side, turned), "tracked"), ((too_steep,), "boresight"), ((crossing,), "tracked")]:
         for box in ((180, 300, 260, 380), (180, 300, 520, 640)):  # the centre, the right of the image
             result = glass_points(_mask(*box), depth, 1.5, CAM, np.eye(4), config, tracked_planes=tracked)
             assert result.plane.source == source

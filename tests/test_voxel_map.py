@@ -157,3 +157,21 @@ def test_octomap_export(tmp_path):
 def test_bad_input_shape():
     with pytest.raises(InputError):
         VoxelMap().integrate(np.zeros((5, 2)), ORIGIN)
+
+
+def test_a_guessed_glass_point_needs_a_second_frame_to_hold():
+    """glass_hit 0.85 at weight 0.5 gives 0.425 < threshold 0.5: a single frame's guessed plane is not
+    held glass (the 2D grid's rule); two agreeing frames are. A voxel takes its points' largest weight."""
+    m = VoxelMap(VoxelConfig())
+    half = np.full(len(PANE), 0.5, np.float32)
+    m.integrate(WALL, ORIGIN, PANE, half)
+    glass = m.query(at(2.05, 0.05, 0.05))[1]
+    assert glass[0] == pytest.approx(0.425) and m.occupied()[1].sum() == 0
+    m.integrate(WALL, ORIGIN, PANE, half)
+    assert m.query(at(2.05, 0.05, 0.05))[1][0] == pytest.approx(0.85) and m.occupied()[1].sum() == 100
+    mixed = VoxelMap(VoxelConfig())
+    mixed.integrate(WALL, ORIGIN, np.concatenate([PANE, PANE]), np.concatenate([half, np.ones(len(PANE), np.float32)]))
+    assert mixed.query(at(2.05, 0.05, 0.05))[1][0] == pytest.approx(0.85)
+    for bad in (np.zeros(len(PANE)), np.full(len(PANE), 1.5), np.ones(3)):
+        with pytest.raises(InputError, match="glass_weights"):
+            m.integrate(WALL, ORIGIN, PANE, bad)

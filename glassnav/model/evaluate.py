@@ -27,6 +27,7 @@ from torch import nn
 
 from glassnav.config import non_negative_int, positive_int
 from glassnav.errors import ConfigError, GlassnavError, InputError
+from glassnav.exports import json_safe
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
 from glassnav.segmenter import network_view
@@ -193,20 +194,10 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.md").write_text(markdown_report(report))
-        (out / "results.json").write_text(json.dumps(_json_safe(report), indent=1, default=str,
+        (out / "results.json").write_text(json.dumps(json_safe(report), indent=1, default=str,
                                                      allow_nan=False) + "\n")
     return report
 
-
-def _json_safe(value):
-    """``value`` with NaN and infinities as null: JSON has no NaN (a metric of no frames is NaN)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
 
 
 def prior_category(radar: np.ndarray, gt: np.ndarray) -> str:
