@@ -533,3 +533,20 @@ def test_ranks_validate_with_rank_0s_batchnorm_statistics(tmp_path):
     mp.spawn(_broadcast_worker, args=(port, str(tmp_path)), nprocs=2)
     for rank in (0, 1):
         assert torch.load(tmp_path / f"rank{rank}.pt", weights_only=True).tolist() == [1.0, 1.0, 1.0]
+
+
+def test_masks_stored_as_0_1_read_as_glass_and_missing_frames_are_named(data_root, tmp_path, caplog):
+    from glassnav.model.data import read_frame
+
+    root = tmp_path / "data"
+    shutil.copytree(data_root, root)
+    name = sorted((root / "test" / "gt_masks").glob("*.png"))[0].name
+    _, _, gt = read_frame(root, "test", name)
+    assert gt.any()
+    cv2.imwrite(str(root / "test" / "gt_masks" / name), gt)  # 0/1 instead of 0/255
+    assert np.array_equal(read_frame(root, "test", name)[2], gt)
+    (root / "test" / "radar_mask" / name).unlink()
+    with caplog.at_level("WARNING", logger="glassnav"):
+        frames = list_frames(root, "test")
+    assert name not in frames and len(frames) == 3
+    assert "1 of the 4 test frames listed in manifest.json lack an image or a mask" in caplog.text

@@ -16,6 +16,7 @@ photometrically.
 from __future__ import annotations
 
 import json
+import logging
 import os
 from collections import Counter
 from dataclasses import dataclass
@@ -29,6 +30,8 @@ from torch.utils.data import Dataset
 
 from glassnav.errors import InputError
 from glassnav.segmenter import network_view, resize_mask, resize_rgb  # the nav loop's resize, so training sees the same
+
+log = logging.getLogger("glassnav")
 
 SPLITS = ("train", "val", "test")
 LOW_LIGHT = ("dim", "dark")
@@ -114,7 +117,11 @@ def list_frames(root: str | os.PathLike, split: str, lighting: tuple[str, ...] |
         if lighting:
             raise InputError(f"{root}: a lighting filter needs manifest.json (with per-frame 'lighting')")
         names = sorted(p.name for p in (folder / "images").glob("*.png"))
-    return [n for n in names if all((folder / d / n).is_file() for d in ("images",) + MASK_DIRS)]
+    whole = [n for n in names if all((folder / d / n).is_file() for d in ("images",) + MASK_DIRS)]
+    if manifest is not None and manifest.get("frames") and len(whole) < len(names):
+        log.warning("%s: %d of the %d %s frames listed in manifest.json lack an image or a mask and are "
+                    "left out", root, len(names) - len(whole), len(names), split)
+    return whole
 
 
 def manifest_summary(root: str | os.PathLike) -> dict[str, Any]:
@@ -149,7 +156,7 @@ def read_frame(root: str | os.PathLike, split: str, name: str) -> tuple[np.ndarr
             raise InputError(f"{folder / d / name}: cannot read mask")
         if m.shape != bgr.shape[:2]:
             raise InputError(f"{folder / d / name}: mask {m.shape} does not match image {bgr.shape[:2]}")
-        masks.append((m > 127).astype(np.uint8))
+        masks.append((m > (0 if m.max() <= 1 else 127)).astype(np.uint8))  # 0/255, or 0/1 as some datasets store
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), masks[0], masks[1]
 
 
