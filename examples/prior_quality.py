@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     counts = np.zeros((len(taus), 5))  # tp, fp, fn, frames with a false prior, frames with a prior
     for name in names:
         scene = library.resolve(name).with_lighting("daylight")
-        rig = Rig.for_scene(scene, (manifest["camera"]["width"], manifest["camera"]["height"]))
+        rig = Rig.for_scene(scene, (manifest["camera"]["width"], manifest["camera"]["height"]), defaults=config)
         geometry = build(scene)
         views = manifest.get("views", "trajectory")
         for i, world_from_base in enumerate(frame_poses(scene, geometry, rig, views,

@@ -21,7 +21,7 @@ UNKNOWN_COST = 255
 
 # A distance this close above the inflation radius still counts as inside it: k cells * resolution
 # lands a rounding error above a radius that is an exact multiple of the resolution.
-RADIUS_SLACK_M = 1e-9
+_RADIUS_SLACK_M = 1e-9
 
 
 def inflation_cost(distance_m: np.ndarray, config: CostmapConfig) -> np.ndarray:
@@ -37,7 +37,7 @@ def inflation_cost(distance_m: np.ndarray, config: CostmapConfig) -> np.ndarray:
         raise InputError("distance_m must be non-negative numbers (inf allowed), got NaN or < 0")
     r_in = float(config.inscribed_radius_m)
     cost = np.zeros(d.shape, dtype=np.uint8)
-    graded = (d > r_in) & (d <= config.inflation_radius_m + RADIUS_SLACK_M)
+    graded = (d > r_in) & (d <= config.inflation_radius_m + _RADIUS_SLACK_M)
     factor = np.exp(-config.cost_scaling_factor * (d[graded] - r_in))
     cost[graded] = np.floor((INSCRIBED_COST - 1) * factor).astype(np.uint8)
     cost[(d > 0) & (d <= r_in)] = INSCRIBED_COST

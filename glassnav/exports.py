@@ -1,7 +1,8 @@
 """Exports of a finished :class:`GridMap` for ROS 2 Navigation (nav2), and reading them back.
 
 - nav2 map_server maps (YAML + 8-bit PGM, trinary): what ``map_server`` serves and planners read.
-- a keepout filter mask of the glass cells, for nav2's ``KeepoutFilter``.
+- a keepout filter mask of the glass cells (grown by the robot's inscribed radius in
+  :func:`write_all`), for nav2's ``KeepoutFilter``.
 - the inflated costmap as a raw-mode PGM + YAML with the same georeferencing.
 - a lossless ``.npz`` of the grid's arrays (loads with ``allow_pickle=False``).
 
@@ -27,9 +28,10 @@ from typing import IO, Callable
 import numpy as np
 
 from glassnav.config import CostmapConfig
-from glassnav.costmap import RADIUS_SLACK_M, costmap_from_grid, costmap_to_occupancy_values, lethal_distance_m
+from glassnav.costmap import costmap_from_grid, costmap_to_occupancy_values, lethal_distance_m
 from glassnav.errors import InputError, MapFileError
 from glassnav.gridmap import GridMap
+from glassnav.inputs import is_finite_number
 from glassnav.pnm import MAX_QUANTUM, encode_pgm, load_image
 
 #: Trinary pixels as nav2's map_saver writes them, and its thresholds.
@@ -135,18 +137,15 @@ def _keepout_files(grid: GridMap, yaml_path, image_name: str | None, background:
                    margin_m: float) -> Writes:
     if background not in ("unknown", "free"):
         raise InputError(f"background must be 'unknown' or 'free', got {background!r}")
-    if isinstance(margin_m, bool) or not isinstance(margin_m, (int, float)) \
-            or not (math.isfinite(margin_m) and margin_m >= 0):
+    if not (is_finite_number(margin_m) and margin_m >= 0):
         raise InputError(f"margin_m must be a finite number of metres >= 0, got {margin_m!r}")
     _check_grid(grid)
     pixels = np.full(grid.shape, UNKNOWN_PIXEL if background == "unknown" else FREE_PIXEL,
                      dtype=np.uint8)
     glass = grid.glass_mask()
     if margin_m > 0:
-        # the same centre-to-centre distance the costmap inflates by, and its slack at a radius
-        # that is a multiple of the resolution
-        distance_m = lethal_distance_m(glass, float(grid.resolution_m), margin_m)
-        glass = distance_m <= margin_m + RADIUS_SLACK_M
+        # the centre-to-centre distance and the test the costmap (and nav2) mark inscribed cells by
+        glass = lethal_distance_m(glass, float(grid.resolution_m), margin_m) <= margin_m
     pixels[glass] = OCCUPIED_PIXEL
     return _map_files(grid, yaml_path, image_name, pixels, "trinary")
 
@@ -393,7 +392,8 @@ def write_all(grid: GridMap, costmap_config: CostmapConfig, out_dir, stem: str =
               config_dict: dict | None = None) -> dict[str, Path]:
     """Write every export into ``out_dir`` (created if needed) and return the paths by kind.
 
-    ``{stem}.yaml`` + ``{stem}.pgm`` (nav2 map), ``glass_mask.yaml`` + ``.pgm`` (keepout mask),
+    ``{stem}.yaml`` + ``{stem}.pgm`` (nav2 map), ``glass_mask.yaml`` + ``.pgm`` (keepout mask of the
+    glass cells and those within the costmap's inscribed radius of them),
     ``costmap.yaml`` + ``.pgm`` (the costs as nav2 OccupancyGrid values, for map_server), ``{stem}.npz`` (lossless grid + ``config_dict``).
     Keys: map_yaml, map_image, keepout_yaml, keepout_image, costmap_yaml, costmap_image, npz.
     """
@@ -402,6 +402,7 @@ def write_all(grid: GridMap, costmap_config: CostmapConfig, out_dir, stem: str =
         raise InputError(f"stem must be a plain file name other than glass_mask/costmap, got {stem!r}")
     if not isinstance(costmap_config, CostmapConfig):
         raise InputError(f"costmap_config must be a CostmapConfig, got {type(costmap_config).__name__}")
+    costmap_config.validate()  # before its inscribed radius becomes the keepout margin
     _check_grid(grid)
     out = Path(out_dir)
     # Every file is made before any is renamed into place: a bad config or a full disk leaves the
@@ -528,10 +529,8 @@ def _check_grid(grid: GridMap) -> None:
         if getattr(grid, name).dtype.kind != "f":
             raise InputError(f"grid.{name} must be a float array")
     for name in _NPZ_SCALARS:  # what load_npz asks of them, so every file written reads back
-        value = getattr(grid, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(value):
-            raise InputError(f"grid.{name} must be a finite number, got {value!r}")
+        if not is_finite_number(getattr(grid, name)):
+            raise InputError(f"grid.{name} must be a finite number, got {getattr(grid, name)!r}")
     if not grid.resolution_m > 0:
         raise InputError(f"grid.resolution_m must be a positive number, got {grid.resolution_m!r}")
     try:

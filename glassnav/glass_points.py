@@ -87,8 +87,9 @@ def glass_points(mask: np.ndarray, depth_m: np.ndarray, range_m: float | None, c
     others go to :func:`framed_panes`; whether d_r is a pane's range is judged on the mask pixels
     inside the box, where the echo comes from; mask pixels whose depth ends in front of the plane are
     dropped (the camera sees an opaque surface there, nearer than the pane). The pane at d_r is the
-    frame's fitted plane, else one of ``tracked_planes`` (camera frame) that meets the boresight
-    within ``plane_consistency_m`` of d_r, else the plane perpendicular to the boresight."""
+    frame's fitted plane, else one of ``tracked_planes`` (camera frame) ahead of the radar, turned at
+    most ``max_echo_tilt_deg`` from it, that meets the boresight within ``plane_consistency_m`` of d_r,
+    else the plane perpendicular to the boresight."""
     if not mask.any():
         return EMPTY
     rest = None

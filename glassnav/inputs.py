@@ -32,6 +32,12 @@ def check_rgb(rgb: object, camera: CameraConfig) -> np.ndarray:
     return rgb
 
 
+def is_finite_number(value: object) -> bool:
+    """A finite real number: a Python or numpy int or float, not a bool, not NaN or infinite."""
+    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+            and bool(np.isfinite(value)))
+
+
 def is_uint16(dtype: np.dtype) -> bool:
     """16-bit unsigned in either byte order (a ROS image with is_bigendian = 1 gives '>u2')."""
     return dtype.kind == "u" and dtype.itemsize == 2

@@ -23,7 +23,8 @@ from glassnav.planes import GlassPoints, Plane, behind_plane, fit_line_ransac, p
 def framed_panes(mask: np.ndarray, depth_m: np.ndarray, camera: CameraConfig, config: GlassPointsConfig,
                  world_from_camera: np.ndarray, height_band_m: tuple[float, float]) -> list[GlassPoints]:
     """Each connected part of ``mask`` (on the ``pixel_stride`` grid) on the vertical plane fitted to
-    the valid depth in a ring around it within ``height_band_m`` (world z), when depth sees past it."""
+    the valid depth in a ring around it within ``height_band_m`` (world z), when depth sees past it;
+    its pixels whose depth ends in front of the plane (a nearer object) are left out."""
     step = config.pixel_stride
     mask_s = np.ascontiguousarray(mask[::step, ::step]).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask_s, connectivity=8)

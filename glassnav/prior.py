@@ -15,6 +15,7 @@ import numpy as np
 
 from glassnav.config import CameraConfig, PriorConfig
 from glassnav.errors import InputError
+from glassnav.inputs import is_finite_number
 
 
 def prior_range(detection, config: PriorConfig, method: str = "robust") -> float | None:
@@ -47,7 +48,7 @@ def radar_roi(camera: CameraConfig, camera_from_radar: np.ndarray, range_m: floa
     side theta * fx at the principal point. None when the box misses the image. Raises InputError
     when ``range_m`` is not a finite number.
     """
-    if isinstance(range_m, bool) or not _is_finite_number(range_m):
+    if not is_finite_number(range_m):
         raise InputError(f"range_m: expected a finite range in metres, got {range_m!r}")
     theta = math.radians(beamwidth_deg)
     if mode == "paper":
@@ -79,7 +80,7 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
         got = f"shape {shape}" if shape is not None else type(depth_m).__name__
         raise InputError(f"depth_m: expected an array of shape (camera.height, camera.width) = "
                          f"({camera.height}, {camera.width}), got {got}")
-    if range_m is not None and (isinstance(range_m, bool) or not _is_finite_number(range_m)):
+    if range_m is not None and not is_finite_number(range_m):
         raise InputError(f"range_m: expected a finite range in metres or None (no reflector), got {range_m!r}")
     mask = np.zeros(depth_m.shape, dtype=np.uint8)
     if range_m is None:
@@ -99,13 +100,6 @@ def radar_prior(depth_m: np.ndarray, range_m: float | None, camera: CameraConfig
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (config.kernel_px, config.kernel_px))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
     return cv2.morphologyEx(mask, cv2.MORPH_CLOSE, kernel)
-
-
-def _is_finite_number(value) -> bool:
-    try:
-        return math.isfinite(value)
-    except TypeError:  # not a real number (a string, an array of several values)
-        return False
 
 
 def _on_reflector_surface(depth_m: np.ndarray, range_m: float, tau_m: float, step_rel: float) -> np.ndarray:

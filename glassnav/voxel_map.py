@@ -38,6 +38,7 @@ import numpy as np
 
 from glassnav.config import VoxelConfig
 from glassnav.errors import GlassnavError, InputError
+from glassnav.inputs import is_finite_number
 
 
 _RAY_LEVELS = 4  # ray thinning levels towards the sensor (integrate)
@@ -154,8 +155,7 @@ class VoxelMap:
         pts = _points(points_world, "points_world")
         if amount is None:
             amount = self.config.glass_release
-        elif isinstance(amount, bool) or not isinstance(amount, (int, float, np.integer, np.floating)) \
-                or not (math.isfinite(amount) and amount >= 0):
+        elif not (is_finite_number(amount) and amount >= 0):
             raise InputError(f"amount: expected a finite log-odds decrement >= 0 (or None), got {amount!r}")
         amount = float(amount)
         if not len(pts) or not self._slots:

@@ -512,6 +512,8 @@ def test_grid_checks_cover_what_load_npz_asks(tmp_path):
 
 
 def test_keepout_margin_marks_every_cell_centre_within_it(tmp_path):
+    from glassnav.costmap import INSCRIBED_COST, LETHAL_COST, costmap_from_grid
+
     glass = np.zeros((21, 21), np.float32)
     glass[10, 10] = 2.0
     grid = GridMap(log_odds=np.zeros((21, 21), np.float32), glass=glass, observed=np.ones((21, 21), bool),
@@ -521,16 +523,21 @@ def test_keepout_margin_marks_every_cell_centre_within_it(tmp_path):
     for margin_m in (0.0, 0.05, 0.22, 0.25):
         ex.write_keepout_mask(grid, tmp_path / "k.yaml", margin_m=margin_m)
         mask = ex.read_nav2_map(tmp_path / "k.yaml").occupancy == 100
-        within = np.hypot(rows - 10, cols - 10) * 0.05 <= margin_m + 1e-9
+        within = np.hypot(rows - 10, cols - 10) * 0.05 <= margin_m  # the costmap's own test, rounding and all
         assert np.array_equal(mask, within), margin_m
     assert int(within.sum()) == 81  # 0.25 m = 5 cells: the lattice points of a disc of radius 5
     for bad in (-0.1, float("nan"), "0.2", True):
         with pytest.raises(InputError, match="margin_m"):
             ex.write_keepout_mask(grid, tmp_path / "k.yaml", margin_m=bad)
-    # write_all keeps the robot centre out of the inscribed radius around the glass
-    paths = ex.write_all(grid, CostmapConfig(inscribed_radius_m=0.1, inflation_radius_m=0.3), tmp_path / "all")
-    mask = ex.read_nav2_map(paths["keepout_yaml"]).occupancy == 100
-    assert np.array_equal(mask, np.hypot(rows - 10, cols - 10) <= 2.0 + 1e-9) and mask.sum() == 13
+    ex.write_keepout_mask(grid, tmp_path / "k.yaml", margin_m=np.float32(0.1))  # a numpy number is a number
+    # write_all keeps the robot centre out of exactly the costmap's inscribed band around the glass
+    for inscribed_m in (0.1, 0.15, 0.22, 0.35):
+        config = CostmapConfig(inscribed_radius_m=inscribed_m, inflation_radius_m=0.55)
+        paths = ex.write_all(grid, config, tmp_path / "all")
+        mask = ex.read_nav2_map(paths["keepout_yaml"]).occupancy == 100
+        assert np.array_equal(mask, np.isin(costmap_from_grid(grid, config), (INSCRIBED_COST, LETHAL_COST))), inscribed_m
+    with pytest.raises(ConfigError, match="inscribed_radius_m"):
+        ex.write_all(grid, CostmapConfig(inscribed_radius_m=-0.1), tmp_path / "all")
 
 
 def test_write_json_is_strict_json(tmp_path):

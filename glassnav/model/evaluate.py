@@ -199,7 +199,6 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
     return report
 
 
-
 def prior_category(radar: np.ndarray, gt: np.ndarray) -> str:
     """One of PRIOR_SUBSETS for a frame's radar prior and ground-truth masks."""
     prior = radar > 0
