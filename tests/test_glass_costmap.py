@@ -154,6 +154,18 @@ def test_a_voxel_only_export_writes_its_config_beside_it(setup, tmp_path):
     assert GlassnavConfig.from_dict(json.loads(paths["config"].read_text())) == costmap.config
 
 
+def test_a_guessed_plane_needs_two_frames_in_the_voxel_map_too(setup):
+    """With no frame fit, one frame's glass lies on the plane perpendicular to the boresight: a guess
+    worth guessed_glass_weight of a hit, below the glass threshold in 3D as in 2D."""
+    config, (rgb, depth, iq, pose), _ = setup
+    guess_only = dataclasses.replace(config.glass_points, plane_fit=False, framed_panes=False)
+    costmap = GlassCostmap(dataclasses.replace(config, maps="both", tracking=False, glass_points=guess_only))
+    assert len(costmap.update(rgb, depth, iq, pose).glass_points_world) > 0
+    assert costmap.voxels.occupied()[1].sum() == 0 and not costmap.grid_map().glass_mask().any()
+    costmap.update(rgb, depth, iq, pose)
+    assert costmap.voxels.occupied()[1].sum() > 0 and costmap.grid_map().glass_mask().any()
+
+
 BAD = {
     "rgb float": (lambda rgb, d, r: (rgb.astype(np.float32), d, r), "rgb"),
     "rgb gray": (lambda rgb, d, r: (rgb[..., 0], d, r), "rgb"),
