@@ -179,10 +179,8 @@ def _load_config(path: str | None):
 
 
 def _replay(args) -> int:
-    from glassnav.replay import check_not_an_output, replay
+    from glassnav.replay import replay
 
-    if args.config and args.out:  # before anything is read or written: a replay never writes over its input
-        check_not_an_output(args.out, args.config, "--config")
     config = _load_config(args.config)
     if args.model:
         config = dataclasses.replace(config, model=dataclasses.replace(config.model, path=args.model))
@@ -217,7 +215,7 @@ def _replay(args) -> int:
     try:
         summary = replay(recording, args.out, config=config, no_glass=args.no_glass, strict=args.strict,
                          progress=not (args.no_progress or args.quiet), visualizer=visualizer,
-                         checkpoint_every=args.checkpoint_every, resume=args.resume)
+                         checkpoint_every=args.checkpoint_every, resume=args.resume, config_path=args.config)
     finally:
         if visualizer is not None:
             visualizer.close()

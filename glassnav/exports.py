@@ -166,8 +166,7 @@ def _costmap_files(grid: GridMap, config: CostmapConfig, path, image_name: str |
 def _map_files(grid: GridMap, yaml_path, image_name: str | None, pixels: np.ndarray,
                mode: str, comments: list[str] | tuple = ()) -> Writes:
     """The image, then the YAML that names it (renamed in that order: a YAML on disk never names
-    an image that is not there yet)."""
-    _check_grid(grid)
+    an image that is not there yet). ``grid`` has been checked by the caller."""
     yaml_path = Path(yaml_path)
     if yaml_path.suffix.lower() not in (".yaml", ".yml"):
         raise InputError(f"{yaml_path}: a map's metadata file must end in .yaml or .yml")
@@ -491,10 +490,10 @@ def check_output_file(path, suffix: str, name: str) -> Path:
     return path
 
 
-def write_json(path, data) -> Path:
+def write_json(path, data, default: Callable | None = None) -> Path:
     """``data`` as indented strict JSON (NaN and infinities as null), written atomically
-    (:func:`atomic_write`)."""
-    text = (json.dumps(json_safe(data), indent=2, allow_nan=False) + "\n").encode()
+    (:func:`atomic_write`); ``default`` as in :func:`json.dumps` (``str`` for paths and the like)."""
+    text = (json.dumps(json_safe(data), indent=2, allow_nan=False, default=default) + "\n").encode()
     return atomic_write(path, lambda f: f.write(text))
 
 

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import pickle
 import re
@@ -29,6 +28,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from glassnav.inputs import is_finite_number
 from glassnav.errors import ModelError
 from glassnav.model.glassformer import build_from_architecture, create_model, list_models
 from glassnav.model.keys import (detect_scheme, encoder_state_dict, hf_segmentation_state_dict, is_hf_segmentation,
@@ -333,9 +333,6 @@ def _validate_card(card, source) -> None:
     for key in ("variant", "input_size", "rgb_order", "scale", "radar"):
         if key not in card:
             bad(f"missing '{key}'")
-    def number(x) -> bool:  # JSON reads NaN and Infinity too; true is not a number here
-        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
     size = card["input_size"]
     if not (isinstance(size, list) and len(size) == 2
             and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)):
@@ -344,13 +341,13 @@ def _validate_card(card, source) -> None:
         bad(f"rgb_order must be 'rgb' or 'bgr', got {card['rgb_order']!r}")
     if card.get("resize", "keep_aspect") not in RESIZE_MODES:
         bad(f"resize must be one of {', '.join(repr(m) for m in RESIZE_MODES)}, got {card['resize']!r}")
-    if not number(card["scale"]) or card["scale"] <= 0:
+    if not is_finite_number(card["scale"]) or card["scale"] <= 0:  # JSON reads NaN and Infinity too
         bad(f"scale must be a positive number, got {card['scale']!r}")
     mean, std = card.get("mean"), card.get("std")
     if (mean is None) != (std is None):
         bad("mean and std must both be given or both be null")
     for name, v in (("mean", mean), ("std", std)):
-        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(number(x) for x in v)):
+        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(is_finite_number(x) for x in v)):
             bad(f"{name} must be three finite numbers or null, got {v!r}")
     if std is not None and any(x < 1e-6 for x in std):  # 0 in float32 below ~1e-45: inputs of inf
         bad(f"std must be 1e-6 or more, got {std!r}")

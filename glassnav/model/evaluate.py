@@ -13,7 +13,6 @@ Writes OUT/results.md (table + metric definitions + the setup) and OUT/results.j
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -27,7 +26,7 @@ from torch import nn
 
 from glassnav.config import non_negative_int, positive_int
 from glassnav.errors import ConfigError, GlassnavError, InputError
-from glassnav.exports import json_safe
+from glassnav.exports import write_json
 from glassnav.model.data import LOW_LIGHT, list_frames, normalise_rgb, read_frame, read_manifest, resize_mask, resize_rgb
 from glassnav.model.seg_metrics import DEFINITIONS, SegMetrics
 from glassnav.segmenter import network_view
@@ -194,8 +193,7 @@ def evaluate(data_root: str | os.PathLike, models: dict[str, Any] | None = None,
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.md").write_text(markdown_report(report))
-        (out / "results.json").write_text(json.dumps(json_safe(report), indent=1, default=str,
-                                                     allow_nan=False) + "\n")
+        write_json(out / "results.json", report, default=str)
     return report
 
 

@@ -36,9 +36,10 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Sampler
 
-from glassnav.config import non_negative_int, parse_size, read_mapping_file
+from glassnav.config import _integers, non_negative_int, parse_size, read_mapping_file
 from glassnav.errors import CheckpointError, ConfigError, GlassnavError, InputError
 from glassnav.exports import atomic_write
+from glassnav.inputs import is_finite_number
 from glassnav.model.data import AugmentConfig, SegDataset, manifest_summary
 from glassnav.model.losses import BCELovaszLoss
 from glassnav.model.seg_metrics import SegMetrics
@@ -103,17 +104,10 @@ class TrainConfig:
         def fail(name: str, expected: str) -> None:
             raise ConfigError(f"train.{name}: expected {expected}, got {getattr(self, name)!r}")
 
-        def is_int(v) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        for name in ("epochs", "batch_size", "warmup_iters", "num_workers", "seed", "val_every", "threads"):
-            if not is_int(getattr(self, name)):
-                fail(name, "an integer")
-        if self.max_steps is not None and not is_int(self.max_steps):
-            fail("max_steps", "an integer or null")
+        _integers(self, "epochs", "batch_size", "warmup_iters", "num_workers", "seed", "val_every", "threads",
+                  *(("max_steps",) if self.max_steps is not None else ()))
         for name in ("lr", "weight_decay", "poly_power", "bce_weight", "lovasz_weight", "grad_clip", "radar_drop_p"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not is_finite_number(getattr(self, name)):
                 fail(name, "a finite number")
         for name in ("resume", "augment", "progress"):
             if not isinstance(getattr(self, name), bool):
@@ -124,7 +118,8 @@ class TrainConfig:
         if self.init is not None and not isinstance(self.init, str):
             fail("init", "a weights file path or null")
         if self.size_hw is not None and not (isinstance(self.size_hw, (tuple, list)) and len(self.size_hw) == 2
-                                             and all(is_int(v) for v in self.size_hw)):
+                                             and all(isinstance(v, int) and not isinstance(v, bool)
+                                                     for v in self.size_hw)):
             fail("size_hw", "[H, W], two integers, or null")
         if self.train_lighting is not None and not (isinstance(self.train_lighting, (tuple, list))
                                                     and all(isinstance(v, str) for v in self.train_lighting)):
